@@ -10,7 +10,7 @@ import argparse
 import importlib
 import sys
 
-COMMAND_MODULES = ["cli.demo"]
+COMMAND_MODULES = ["cli.demo", "cli.serve", "cli.export"]
 
 
 class CliError(Exception):

@@ -1,0 +1,1 @@
+"""Alembic migrations of the knotlab database (configured programmatically by ``db.migrate``)."""

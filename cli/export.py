@@ -1,0 +1,55 @@
+"""``knotlab export``: datasets out of the database (``labels``; ``library`` comes with the libraries)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from cli.main import CliError
+from cli.serve import database_url
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("export", help="export labels (and later libraries) to HDF5")
+    what = parser.add_subparsers(dest="what", required=True, metavar="WHAT")
+    labels = what.add_parser(
+        "labels",
+        help="labelled executions and failure states, in the original layout plus richer fields",
+        description="Write every committed step as a group {execution}-{step:02d} (cloud_xyz, action, knot, "
+        "pred, rope_state, candidates/) and the failure states as f{k}.",
+    )
+    labels.add_argument("--db", required=True, metavar="URL", help="SQLAlchemy URL or SQLite file path")
+    labels.add_argument("--out", required=True, type=Path, metavar="FILE", help="HDF5 file to write")
+    labels.add_argument("--task", default=None, help="only this task (default: all)")
+    labels.add_argument("--complete-only", action="store_true", help="only executions that ended in the knot")
+    labels.set_defaults(func=run_labels)
+
+
+def run_labels(args: argparse.Namespace) -> int:
+    from db.export import export_labels
+    from db.migrate import current_revision, head_revision
+    from db.session import create_db_engine, create_session_factory
+
+    url = database_url(args.db)
+    if url.startswith("sqlite:///") and not Path(url.removeprefix("sqlite:///")).exists():
+        raise CliError(f"no database at {url}")
+    if not args.out.parent.exists():
+        raise CliError(f"directory {args.out.parent} does not exist")
+    revision = current_revision(url)
+    if revision != head_revision():
+        # Exporting is read-only: never migrate someone's database as a side effect.
+        raise CliError(
+            f"database {url} is at schema revision {revision}, expected {head_revision()}: "
+            "start `knotlab serve` on it once to upgrade it"
+        )
+    engine = create_db_engine(url)
+    try:
+        with create_session_factory(engine)() as session:
+            summary = export_labels(session, args.out, task=args.task, include_incomplete=not args.complete_only)
+    finally:
+        engine.dispose()
+    print(
+        f"wrote {summary.path}: {summary.n_steps} labelled steps from {summary.n_executions} executions, "
+        f"{summary.n_failures} failure states"
+    )
+    return 0

@@ -1,0 +1,167 @@
+"""Parameters of the rope world: rope, simulation, grippers, table (all frozen dataclasses).
+
+Units: metres, kilograms, seconds, newtons. Index letters used elsewhere in ``core.sim``: l = capsule
+(link), n = rope node (l + 1 of them), f = recorded frame, t = trajectory frame.
+
+Choices (measured on the 2-core development machine with pybullet 3.2.7, see benchmarks/sim_speed.py
+and the issue note):
+
+* Capsules are separate *multibody bases* (``createMultiBody`` without maximal coordinates). Only
+  multibody constraints honour ``maxForce``: for rigid bodies (``useMaximalCoordinates=True``)
+  pybullet 3.2.7 ignores ``changeConstraint(maxForce=...)`` (the line is commented out in
+  PhysicsServerCommandProcessor), so a force-limited ``JOINT_FIXED`` -- our bending/twist stiffness
+  -- would be a rigid weld there, and grasps could not be force-limited either.
+* Joint stretch under tension is a convergence problem of the projected Gauss-Seidel solver on a
+  long chain (it does not depend on mass: the gap scales with tension / rope weight). Raising the
+  joint ERP from 0.2 to 0.8 and giving joints extra inner solver iterations
+  (``numNonContactInnerIterations``) removes most of it at a fraction of the cost of more outer
+  iterations, which would also re-solve all contacts.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from core.trajectory import FRAME_DT
+
+BendModel = Literal["elastic", "plastic"]
+
+
+@dataclass(frozen=True)
+class RopeParams:
+    """A rope of ``n_links`` capsules, each a cylinder of ``link_length`` with hemispherical caps.
+
+    Neighbouring capsules share their end points (the caps overlap there) and do not collide with each
+    other; every other pair does. ``bend_max_force`` is the ``maxForce`` of the per-joint
+    ``JOINT_FIXED`` constraint that holds neighbours straight: it acts like a very stiff spring whose
+    torque saturates at about ``bend_max_force`` N*m, i.e. a rope that holds its shape against small
+    loads and bends plastically under larger ones. It also resists twist.
+    """
+
+    n_links: int = 70
+    link_length: float = 0.02
+    radius: float = 0.005
+    mass: float = 0.1  # total, kg
+    friction: float = 0.8  # lateral friction coefficient (Bullet multiplies the two bodies' values)
+    rolling_friction: float = 0.001  # m; without it a straight rope rolls sideways by itself
+    linear_damping: float = 0.5
+    angular_damping: float = 0.5
+    bend_max_force: float = 0.02  # N*m
+    bend_model: BendModel = "plastic"
+    joint_max_force: float = 500.0  # point-to-point joints: effectively unlimited
+
+    def __post_init__(self) -> None:
+        if self.n_links < 2:
+            raise ValueError(f"a rope needs at least 2 links, got {self.n_links}")
+        for name in ("link_length", "radius", "mass", "joint_max_force"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.radius >= self.link_length:
+            raise ValueError("radius must be smaller than link_length (neighbours would overlap whole)")
+        if self.bend_max_force < 0 or self.friction < 0:
+            raise ValueError("bend_max_force and friction must be non-negative")
+
+    @property
+    def length(self) -> float:
+        return self.n_links * self.link_length
+
+    @property
+    def n_nodes(self) -> int:
+        return self.n_links + 1
+
+    @property
+    def link_mass(self) -> float:
+        return self.mass / self.n_links
+
+
+@dataclass(frozen=True)
+class SimParams:
+    """Time stepping and solver settings.
+
+    ``substeps`` physics steps of ``dt`` make one trajectory frame (``FRAME_DT``). Settling steps until
+    no node moved more than ``settle_tolerance`` over ``settle_window`` steps, at most
+    ``settle_max_steps`` steps.
+    """
+
+    dt: float = 1.0 / 240.0
+    solver_iterations: int = 4
+    joint_inner_iterations: int = 4  # extra Gauss-Seidel sweeps over joints per solver iteration
+    joint_erp: float = 0.8
+    contact_erp: float = 0.2
+    contact_breaking_threshold: float = 0.005
+    gravity: float = 9.81
+    settle_tolerance: float = 0.001
+    settle_window: int = 10
+    settle_max_steps: int = 480
+
+    def __post_init__(self) -> None:
+        if not self.dt > 0:
+            raise ValueError(f"dt must be positive, got {self.dt}")
+        ratio = FRAME_DT / self.dt
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ValueError(f"FRAME_DT / dt must be a positive integer, got {ratio}")
+        if self.solver_iterations < 1 or self.joint_inner_iterations < 1:
+            raise ValueError("solver iteration counts must be >= 1")
+        if self.settle_window < 1 or self.settle_max_steps < 0:
+            raise ValueError("settle_window must be >= 1 and settle_max_steps >= 0")
+
+    @property
+    def substeps(self) -> int:
+        """Physics steps per trajectory frame."""
+        return int(round(FRAME_DT / self.dt))
+
+
+@dataclass(frozen=True)
+class GripperParams:
+    """Grasp geometry in the tool frame (see ``core.trajectory``) and grasp strength.
+
+    The region between the fingers is the box ``|x| <= finger_half_width``, ``|y| <= gap / 2`` and
+    ``-finger_length <= z <= tip_margin``, where ``gap`` is the opening just before closing (at least
+    ``min_gap``): fingertips are at z = 0 and the fingers reach back towards the palm (-z);
+    ``tip_margin`` accepts rope just beyond the fingertips. Grasped capsules are held by a
+    ``JOINT_FIXED`` constraint of at most ``max_force`` each, so a rope pulled harder than that lags
+    behind the gripper; beyond ``slip_distance`` it slips out (reported), instead of the solver
+    stretching the rope or pulling one strand through another.
+    """
+
+    finger_half_width: float = 0.012
+    finger_length: float = 0.03
+    tip_margin: float = 0.01
+    min_gap: float = 0.02
+    max_force: float = 1.0
+    slip_distance: float = 0.02
+
+    def __post_init__(self) -> None:
+        for name in ("finger_half_width", "finger_length", "min_gap", "max_force", "slip_distance"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+
+
+@dataclass(frozen=True)
+class TableParams:
+    """Static box table, top surface at z = ``top``, centred at the origin in x and y."""
+
+    size_x: float = 1.8
+    size_y: float = 1.2
+    thickness: float = 0.05
+    top: float = 0.0
+    friction: float = 0.8
+
+    @property
+    def half_extents(self) -> tuple[float, float, float]:
+        return (0.5 * self.size_x, 0.5 * self.size_y, 0.5 * self.thickness)
+
+    def contains_xy(self, x: float, y: float) -> bool:
+        return abs(x) <= 0.5 * self.size_x and abs(y) <= 0.5 * self.size_y
+
+
+# The overhand rope follows the original system (~70 capsules of 2 cm, radius 5 mm): 2 cm links keep
+# an overhand knot's loop (circumference ~ 10 cm) round enough; 1.4 m leaves about 20 cm of table on
+# either side of a straight rope.
+OVERHAND_ROPE = RopeParams()
+# The figure-eight rope is thicker (radius 8 mm as in the original) and correspondingly heavier.
+FIGURE_EIGHT_ROPE = RopeParams(radius=0.008, mass=0.25, bend_max_force=0.04)
+DEFAULT_SIM = SimParams()
+DEFAULT_GRIPPER = GripperParams()
+TABLE = TableParams()

@@ -1,0 +1,114 @@
+"""The app factory. ``create_app(settings)`` builds a FastAPI app; nothing is created at import.
+
+On start (lifespan) the app migrates the database to the newest schema, marks jobs that were
+left running by a previous process as ``interrupted``, and starts the job worker; on shutdown it
+stops the worker (its running jobs become ``interrupted``, ready to be rerun).
+
+Run it with ``knotlab serve`` or ``uvicorn --factory server.app:create_app`` (settings from
+``KNOTLAB_*`` environment variables, see ``server.settings``).
+
+Resources live on ``app.state`` (``settings``, ``engine``, ``session_factory``, ``worker``) and are
+reached through ``server.deps``. The viser bridge and the candidate-simulation pool join the
+lifespan the same way (start after the worker, stop before it).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+from fastapi import Depends, FastAPI
+from fastapi.routing import APIRoute
+from starlette.concurrency import run_in_threadpool
+
+from db.migrate import upgrade_to_head
+from db.session import create_db_engine, create_session_factory, session_scope
+from server.deps import require_access
+from server.errors import error_responses, install_error_handlers
+from server.jobs.registry import import_job_modules, job_modules
+from server.jobs.service import mark_running_jobs_interrupted
+from server.jobs.worker import JobWorker
+from server.routes import evaluations, executions, exports, health, jobs, labelers, models
+from server.settings import Settings, settings_from_env
+from server.version import VERSION
+
+log = logging.getLogger(__name__)
+
+API_PREFIX = "/api"
+
+OPENAPI_TAGS = [
+    {"name": "health", "description": "Liveness; no token needed."},
+    {"name": "labelers", "description": "Who labels. Requests that label or start work name their labeler."},
+    {"name": "executions", "description": "Labelled executions: attempts to tie a knot, step by step."},
+    {"name": "jobs", "description": "Background jobs (train, evaluate, auto_label): progress, cancel, rerun."},
+    {"name": "models", "description": "Trained MMQE models."},
+    {"name": "evaluations", "description": "Benchmark evaluations of policies."},
+    {"name": "exports", "description": "Dataset downloads (HDF5)."},
+]
+
+
+def _operation_id(route: APIRoute) -> str:
+    # Stable, readable ids for generated clients: "jobs-create_job".
+    return f"{route.tags[0]}-{route.name}" if route.tags else route.name
+
+
+@asynccontextmanager
+async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
+    settings: Settings = app.state.settings
+    revision = await run_in_threadpool(upgrade_to_head, settings.database_url)
+    engine = create_db_engine(settings.database_url)
+    session_factory = create_session_factory(engine)
+    with session_scope(session_factory) as session:
+        interrupted = mark_running_jobs_interrupted(session)
+    if interrupted:
+        log.warning("marked jobs %s as interrupted (they were running when the server last stopped)", interrupted)
+    worker: JobWorker | None = None
+    if settings.start_worker:
+        worker = JobWorker(
+            session_factory=session_factory,
+            database_url=settings.database_url,
+            modules=app.state.job_modules,
+            concurrency=settings.job_concurrency,
+            poll_seconds=settings.job_poll_seconds,
+            progress_seconds=settings.job_progress_seconds,
+            cancel_grace_seconds=settings.job_cancel_grace_seconds,
+        )
+        worker.start()
+    app.state.engine = engine
+    app.state.session_factory = session_factory
+    app.state.worker = worker
+    log.info("knotlab %s: database at revision %s, job worker %s", VERSION, revision, "on" if worker else "off")
+    try:
+        yield
+    finally:
+        if worker is not None:
+            await run_in_threadpool(worker.stop)
+        engine.dispose()
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """Build the app for ``settings`` (default: from the environment, ``settings_from_env()``)."""
+    settings = settings if settings is not None else settings_from_env()
+    modules = job_modules(settings.extra_job_modules)
+    import_job_modules(modules)  # fail at start, not at the first job, if a module is missing
+    app = FastAPI(
+        title="knotlab",
+        summary="Label knot-tying demonstrations, train MMQE on the labels, evaluate policies.",
+        version=VERSION,
+        openapi_tags=OPENAPI_TAGS,
+        generate_unique_id_function=_operation_id,
+        lifespan=_lifespan,
+    )
+    app.state.settings = settings
+    app.state.job_modules = modules
+    install_error_handlers(app)
+    app.include_router(health.router, prefix=API_PREFIX)
+    for module in (labelers, executions, jobs, models, evaluations, exports):
+        app.include_router(
+            module.router,
+            prefix=API_PREFIX,
+            dependencies=[Depends(require_access)],
+            responses=error_responses(401, 403),
+        )
+    return app

@@ -1,0 +1,91 @@
+"""Uniform JSON errors. Every error response has a human-readable ``detail``; validation errors
+(422) keep FastAPI's per-field list under ``errors`` and summarise it in ``detail``."""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+from fastapi import FastAPI, Request, status
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from pydantic import BaseModel
+from sqlalchemy.exc import OperationalError
+from sqlalchemy.orm.exc import StaleDataError
+
+log = logging.getLogger(__name__)
+
+
+class ErrorMessage(BaseModel):
+    detail: str
+
+
+class ValidationErrorMessage(BaseModel):
+    detail: str
+    errors: list[dict[str, Any]]
+
+
+def _location(loc: tuple[Any, ...] | list[Any]) -> str:
+    return ".".join(str(part) for part in loc)
+
+
+def summarize_validation_errors(errors: list[dict[str, Any]]) -> str:
+    parts = [f"{_location(error.get('loc', ()))}: {error.get('msg', 'invalid')}" for error in errors[:10]]
+    more = f" (and {len(errors) - 10} more)" if len(errors) > 10 else ""
+    return "invalid request: " + "; ".join(parts) + more
+
+
+def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI ``responses=`` entries for the given error status codes."""
+    descriptions = {
+        400: "Bad request (malformed JSON, missing labeler)",
+        401: "Missing or invalid access token",
+        403: "Not allowed (unknown labeler, remote client without a token)",
+        404: "Unknown id",
+        409: "Conflict with the current state",
+        422: "Invalid parameters",
+    }
+    return {
+        code: {"model": ValidationErrorMessage if code == 422 else ErrorMessage, "description": descriptions[code]}
+        for code in codes
+    }
+
+
+async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
+    errors = jsonable_encoder(exc.errors(), custom_encoder={BaseException: str})
+    for error in errors:
+        if error.get("type") == "json_invalid":
+            reason = (error.get("ctx") or {}).get("error", "invalid JSON")
+            return JSONResponse(
+                status_code=status.HTTP_400_BAD_REQUEST,
+                content={"detail": f"malformed JSON body: {reason}"},
+            )
+    return JSONResponse(
+        status_code=status.HTTP_422_UNPROCESSABLE_CONTENT,
+        content={"detail": summarize_validation_errors(errors), "errors": errors},
+    )
+
+
+async def _stale_data(request: Request, exc: StaleDataError) -> JSONResponse:
+    return JSONResponse(
+        status_code=status.HTTP_409_CONFLICT,
+        content={"detail": "the record was changed by another request meanwhile; reload and try again"},
+    )
+
+
+async def _operational_error(request: Request, exc: OperationalError) -> JSONResponse:
+    if "database is locked" in str(exc.orig):
+        return JSONResponse(
+            status_code=status.HTTP_503_SERVICE_UNAVAILABLE,
+            content={"detail": "the database is busy; try again"},
+            headers={"Retry-After": "1"},
+        )
+    log.exception("database error", exc_info=exc)
+    return JSONResponse(status_code=500, content={"detail": "database error"})
+
+
+def install_error_handlers(app: FastAPI) -> None:
+    app.add_exception_handler(RequestValidationError, _validation_error)  # type: ignore[arg-type]
+    app.add_exception_handler(StaleDataError, _stale_data)  # type: ignore[arg-type]
+    app.add_exception_handler(OperationalError, _operational_error)  # type: ignore[arg-type]

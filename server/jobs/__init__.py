@@ -1,0 +1,10 @@
+"""Background jobs: persisted in the ``jobs`` table, run by ``JobWorker`` in spawned processes.
+
+Public API for code that provides job kinds: ``register_job_kind``, ``ProgressReporter``,
+``JobCancelled`` (this package imports no web framework, so job processes start light).
+"""
+
+from server.jobs.progress import JobCancelled, ProgressReporter
+from server.jobs.registry import JobKind, get_job_kind, register_job_kind, registered_job_kinds
+
+__all__ = ["JobCancelled", "JobKind", "ProgressReporter", "get_job_kind", "register_job_kind", "registered_job_kinds"]

@@ -1,0 +1,1 @@
+"""One router per resource; ``server.app`` mounts them under ``/api``."""

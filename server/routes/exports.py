@@ -1,0 +1,51 @@
+"""Dataset downloads. The demonstration-library export joins here with the libraries."""
+
+from __future__ import annotations
+
+import datetime as dt
+import os
+import re
+import tempfile
+from pathlib import Path
+from typing import Annotated
+
+from fastapi import APIRouter, Query
+from fastapi.responses import FileResponse
+from starlette.background import BackgroundTask
+
+from db.export import export_labels
+from server.deps import SessionDep
+from server.errors import error_responses
+
+router = APIRouter(prefix="/exports", tags=["exports"])
+
+HDF5_MEDIA_TYPE = "application/x-hdf5"
+
+
+@router.get(
+    "/labels.h5",
+    summary="Download the labels as HDF5",
+    description="Every committed step as a group `{execution}-{step:02d}` (`cloud_xyz`, `action`, `knot`, "
+    "`pred`, `rope_state`, `candidates/`), failure states as `f{k}`; see `db/export.py` for the layout.",
+    response_class=FileResponse,
+    responses={200: {"content": {HDF5_MEDIA_TYPE: {}}, "description": "The HDF5 file"}, **error_responses(422)},
+)
+def export_labels_h5(
+    session: SessionDep,
+    task: Annotated[str | None, Query(max_length=64, description="Only this task (default: all).")] = None,
+    complete_only: Annotated[bool, Query(description="Only executions that ended in the knot.")] = False,
+) -> FileResponse:
+    handle, name = tempfile.mkstemp(prefix="knotlab-labels-", suffix=".h5")
+    os.close(handle)
+    path = Path(name)
+    try:
+        export_labels(session, path, task=task, include_incomplete=not complete_only)
+    except BaseException:
+        path.unlink(missing_ok=True)
+        raise
+    stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%d-%H%M%S")
+    safe_task = re.sub(r"[^A-Za-z0-9_.-]", "_", task) + "-" if task else ""
+    filename = f"knotlab-labels-{safe_task}{stamp}.h5"
+    return FileResponse(
+        path, media_type=HDF5_MEDIA_TYPE, filename=filename, background=BackgroundTask(path.unlink, missing_ok=True)
+    )

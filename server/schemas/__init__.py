@@ -1,0 +1,2 @@
+"""Request and response bodies, one module per resource: ``*Create`` (input), ``*Public``
+(one resource), ``Page[...]`` (lists)."""
