@@ -115,7 +115,9 @@ def main() -> None:
     for variant in args.variants:
         for strategy in args.strategies:
             params = MMQEParams(C=args.C, D=args.D, variant=variant, solver=args.solver, strategy=strategy)  # type: ignore[arg-type]
+            cpu0 = time.process_time()
             sol = solve_mmqe(executions, failures, params=params)
+            cpu = time.process_time() - cpu0
             model = QModel(weights_m=sol.weights_m, feature_names=None, params=params, offset=sol.offset)
             rep = constraint_report(model, executions, failures, solution=sol)
             diff = ""
@@ -124,7 +126,7 @@ def main() -> None:
             else:
                 reference[variant] = sol.weights_m
             print(
-                f"{variant:10s} {strategy:11s} {sol.status:8s} wall {sol.wall_time_s:6.2f} s "
+                f"{variant:10s} {strategy:11s} {sol.status:8s} wall {sol.wall_time_s:6.2f} s, cpu {cpu:6.2f} s "
                 f"(solver {sol.solve_time_s:6.2f} s, {sol.n_rounds} rounds, "
                 f"{sol.n_margin_rows_used}/{sol.n_margin_constraints} margin rows, "
                 f"{sol.n_failure_rows_used}/{sol.n_failure_constraints} failure rows)  "

@@ -71,6 +71,9 @@ def main() -> None:
     batch_rate = args.demos / best
     print(f"batch:  {args.demos / best:8.0f} fits/s best, {args.demos / median:8.0f} median "
           f"({best * 1e3:.1f} / {median * 1e3:.1f} ms per library; CPU {np.median(cpu) / median:.2f} cores busy)")
+    per_cpu_second = args.demos / min(cpu)
+    print(f"batch:  {per_cpu_second:8.0f} fits per CPU-second (load-independent; x{os.cpu_count()} on idle cores "
+          f"= {per_cpu_second * (os.cpu_count() or 1):.0f} fits/s)")
 
     pairs = min(args.loop_pairs, args.demos)
     register(library[0], scene, params=params)

@@ -11,7 +11,10 @@ Method (DESIGN §4):
    A tiny deterministic jitter (1e-9 of the rope's extent, fixed per node index) then puts the
    projection in general position, so crossings exactly at nodes and collinear overlaps need no
    special cases; it moves the rope far less than any physical gap between strands, so it never
-   changes the knot.
+   changes the knot. If rounding still yields a diagram no planar curve has (detected by Gauss's
+   parity condition and by Alexander(1) = +-1; seen only for contrived input such as several
+   non-consecutive nodes on one grid point), the analysis is redone with larger jitters (up to
+   1e-3 of the extent, still below a rope's thickness).
 2. Intersect every pair of non-adjacent segments (vectorised orientation tests; a node exactly on
    a line counts as lying on its left, consistently for both segments that share the node).
    Over/under is decided by the linearly interpolated heights (exact ties: the later segment is
@@ -64,7 +67,7 @@ _KNOT_TYPES: dict[tuple[int, ...], KnotType] = {
 _JITTER_ATTEMPTS = ((1e-9, 0), (1e-6, 1), (1e-4, 2), (1e-3, 3))
 _MERGE_REL = 1e-7  # consecutive nodes closer than this (of the extent) on the table are merged
 _RAY_MIN_SEPARATION_REL = 1e-7  # parallel closing rays closer than this (of the extent): unsafe
-_ROW_CHUNK = 1024  # segments per block in the all-pairs test (bounds memory for very long ropes)
+_ROW_CHUNK = 512  # segments per block in the all-pairs test (bounds memory for very long ropes)
 _N_DIRECTIONS = 16
 _ANGLES_K = 2.0 * np.pi * np.arange(_N_DIRECTIONS) / _N_DIRECTIONS + 0.3  # off-axis on purpose
 _DIRECTIONS_K2 = np.stack([np.cos(_ANGLES_K), np.sin(_ANGLES_K)], axis=1)
@@ -122,7 +125,11 @@ class KnotAnalysis:
 
 
 def find_crossings(nodes_n3: npt.ArrayLike) -> list[Crossing]:
-    """Crossings of the rope with itself in projection along z, ordered by (i, j)."""
+    """Crossings of the rope with itself in projection along z, ordered by (i, j).
+
+    Segments of zero length on the table (duplicate nodes, vertical pieces) never cross anything;
+    the crossing is reported on the real segment next to them.
+    """
     x_n3 = _validated(nodes_n3)
     proj = _projected(x_n3)
     rc = _rope_crossings(proj)

@@ -82,7 +82,8 @@ def _as_phi_am(phi_am: Any, what: str) -> np.ndarray:
 @dataclass(frozen=True, eq=False)
 class LabelledState:
     """One labelled state: features ``phi_am`` (A, M) of all A actions, the expert's action
-    ``a_star`` and margins ``margin_a`` (A,) = m(s, a*, a') in metres.
+    ``a_star`` and margins ``margin_a`` (A,) = m(s, a*, a') in metres. A may differ between
+    states; M (the feature map) may not.
 
     ``margin_a[a_star]`` must be 0 (or NaN); a NaN margin excludes that action from the
     constraints (e.g. an action whose transfer could not be evaluated); finite margins are >= 0.
@@ -162,7 +163,9 @@ class MMQEParams:
     - ``fit_offset``: add an unregularised scalar w0 to Q (default no; see module docstring).
       It is fitted only when goal equalities are in the QP (mmqe, D > 0, some execution reached
       the goal); otherwise w0 = 0.
-    - ``solver``: cvxpy solver name; ``strategy``: ``"working_set"`` or ``"full"``; ``tol``:
+    - ``solver``: cvxpy solver name. Only Clarabel (interior point, run on one thread) is verified
+      at the paper's scale; OSQP stops at its iteration limit there and SCS is ~10x slower and
+      less accurate (relative objective error ~1e-5). ``strategy``: ``"working_set"`` or ``"full"``; ``tol``:
       largest margin / failure violation beyond the slacks accepted by the working-set loop.
     """
 

@@ -13,9 +13,12 @@ Algorithm (paper §III-B; DESIGN §6; the batch formulation of tpsopt, Lee / Had
    - correspondence ``P_nm = exp(-(|f(x_n) - y_m| + |x_n - g(y_m)|) / (2 r_i))`` with Euclidean (not
      squared) distances, as in rapprentice's ``tps_rpm_bij`` and tpsopt's batch kernel (later lfd
      versions switched to squared distances);
-   - Sinkhorn, ``sinkhorn_iters`` rounds (columns then rows), on P bordered by an outlier row and column
-     of value ``outlier_prior`` and corner ``outlier_prior * sqrt(n m)``, with row marginals
-     (1, .., 1, m * outlier_frac) and column marginals (1, .., 1, n * outlier_frac);
+     P is set to exactly 0 where the exponent is below -50 (negligible, and it keeps float32 denormals
+     out of the kernel);
+   - Sinkhorn, ``sinkhorn_iters`` rounds (columns then rows, row scalings starting at 1 in every
+     iteration), on P bordered by an outlier row and column of value ``outlier_prior`` and corner
+     ``outlier_prior * sqrt(n m)``, with row marginals (1, .., 1, m * outlier_frac) and column
+     marginals (1, .., 1, n * outlier_frac), as lfd's ``balance_matrix``;
    - targets: from the row-normalised matrix for f, ``t_n = sum_m P_nm y_m + (1 - sum_m P_nm) f(x_n)``,
      and from the column-normalised matrix for g, ``u_m = sum_n P_nm x_n + (1 - sum_n P_nm) g(y_m)``;
    - refit f to (x, t) and g to (y, u) as unit-weight TPS fits with bending ``b_i`` and the rotation
@@ -28,14 +31,25 @@ Algorithm (paper §III-B; DESIGN §6; the batch formulation of tpsopt, Lee / Had
    target above equals minimising ``sum_n w_n |f(x_n) - y^_n|^2 + (1 - w_n) |f(x_n) - f_old(x_n)|^2``
    (``y^_n`` the correspondence-weighted mean, ``w_n`` the row mass), i.e. the weighted fit plus a
    proximal term that keeps unmatched points (outliers, missing parts) where the previous warp put them.
-   (tpsopt instead used the un-normalised mean and a hard outlier cut-off.)
+   (tpsopt instead used the un-normalised mean and a hard outlier cut-off.) Measured on synthetic ropes
+   with noise, 20 % missing points and 10 % outliers, its errors against the true warp are the same as
+   those of the classic weighted fit (rapprentice's), case by case, to within a few millimetres.
 3. Cost (dimensionless, unit-box coordinates, as tpsopt's ``bidir_tps_cost``):
    ``forward_fit = sum_n |f(x_n) - t_n|^2``, ``backward_fit = sum_m |g(y_m) - u_m|^2`` for the final
    fits and their targets, ``bending_f = tr(w_f^T K w_f)``, ``bending_g`` likewise (coefficient 1, not
    the final b). ``cost`` is their sum.
 
 One pair (``register``) is a batch of one through the same compiled kernel, so single and batch
-results agree to the last bit.
+results agree to the last bit. The kernel (``core.tps_rpm_kernel``) computes in float32 (the factorisations
+in float64); against a float64 implementation of the same steps costs agree to ~1e-3 relative and warps
+to ~1e-7 m.
+
+Known behaviour (synthetic 1.4 m ropes, 2.5 cm spacing, EXACT): with the full rope visible and 1 mm
+noise the forward warp is recovered to ~1.5 mm (mean). With 20 % of the scene missing and 10 %
+outliers the warped demo rope still lies on the scene rope (median distance ~1.5 mm), but it slides
+*along* the rope by up to a few point spacings (the doubly-stochastic matching spreads the demo's
+points over the fewer scene points); a larger ``outlier_frac`` reduces this only partly. From the
+identity start, in-plane rotations beyond ~0.2 rad can end in a local minimum for some rope shapes.
 """
 
 from __future__ import annotations
@@ -47,7 +61,7 @@ from typing import Literal, overload
 import numpy as np
 
 from core.tps import ROT_COEF, TPS, TPSSolver
-from core.tps_rpm_kernel import tps_rpm_bij_batch
+from core.tps_rpm_kernel import tps_rpm_bij_batch, tps_rpm_bij_batch_serial
 
 COMPONENT_NAMES: tuple[str, str, str, str] = ("forward_fit", "backward_fit", "bending_f", "bending_g")
 MIN_POINTS = 4
@@ -218,13 +232,19 @@ class BatchRegistrar:
 
     ``BatchRegistrar(demo_clouds, params=CHEAP)`` precomputes, per demo, the unit box and the spectral
     TPS solver (O(n^3) each). ``costs(scene)`` then factorises the scene once and runs all K
-    registrations in parallel (numba ``prange``).
+    registrations in parallel (numba ``prange``; ``parallel=False``: on the calling thread, same
+    results). numba's parallel layer here is GNU OpenMP, which is not fork-safe: a process that has run
+    a parallel registration must not ``fork`` workers that register too (use the "spawn" or
+    "forkserver" start method, or ``parallel=False`` in such processes).
     """
 
-    def __init__(self, demo_clouds: Sequence[np.ndarray], *, params: RegistrationParams = CHEAP) -> None:
+    def __init__(
+        self, demo_clouds: Sequence[np.ndarray], *, params: RegistrationParams = CHEAP, parallel: bool = True
+    ) -> None:
         if len(demo_clouds) == 0:
             raise ValueError("BatchRegistrar needs at least one demo cloud")
         self.params = params
+        self.parallel = parallel
         self._demos = [_prepare(c, f"demo_clouds[{k}]", params.rot_coef) for k, c in enumerate(demo_clouds)]
         n_k = np.array([d.world_n3.shape[0] for d in self._demos], dtype=np.int64)
         p_k = np.array([d.solver.n_reduced for d in self._demos], dtype=np.int64)
@@ -310,7 +330,8 @@ class BatchRegistrar:
         vg_k3s = np.zeros((n_demos, 3, s), dtype=np.float32)
         corr_shape = (n_demos, self._x_k3n.shape[2], m) if want_corr else (1, 1, 1)
         corr_knm = np.zeros(corr_shape, dtype=np.float32)
-        tps_rpm_bij_batch(
+        kernel = tps_rpm_bij_batch if self.parallel else tps_rpm_bij_batch_serial
+        kernel(
             self._x_k3n, self._n_k, self._e_kpn, self._p_k, self._lam_kp, self._h_k3p,
             y_3m, np.int64(m), e_sm, np.int64(s), lam_s, h_3s,
             self._bend_i, self._rad_i, float(self.params.outlier_prior), float(self.params.outlier_frac),
@@ -320,7 +341,16 @@ class BatchRegistrar:
 
 
 def register(
-    demo_cloud: np.ndarray, scene_cloud: np.ndarray, *, params: RegistrationParams = CHEAP
+    demo_cloud: np.ndarray,
+    scene_cloud: np.ndarray,
+    *,
+    params: RegistrationParams = CHEAP,
+    keep_corr: bool = True,
+    parallel: bool = True,
 ) -> Registration:
-    """Bidirectional TPS-RPM of ``demo_cloud`` (n, 3) onto ``scene_cloud`` (m, 3), both in metres."""
-    return BatchRegistrar([demo_cloud], params=params).register_all(scene_cloud)[0]
+    """Bidirectional TPS-RPM of ``demo_cloud`` (n, 3) onto ``scene_cloud`` (m, 3), both in metres.
+
+    A batch of one: the result equals ``BatchRegistrar([demo_cloud], ...).register_all(scene_cloud)[0]``
+    and that demo's entry of any batch containing it."""
+    registrar = BatchRegistrar([demo_cloud], params=params, parallel=parallel)
+    return registrar.register_all(scene_cloud, keep_corr=keep_corr)[0]

@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 import scipy.linalg
+import scipy.spatial.distance
 
 ROT_COEF: tuple[float, float, float] = (1e-4, 1e-4, 1e-1)
 
@@ -76,8 +77,9 @@ def _rot_coef_array(rot_coef: float | Sequence[float]) -> np.ndarray:
 def tps_kernel(x_na: np.ndarray, y_ma: np.ndarray | None = None) -> np.ndarray:
     """Kernel matrix ``K_nm = -|x_n - y_m|`` (``y = x`` when omitted)."""
     y = x_na if y_ma is None else y_ma
-    diff = x_na[:, None, :] - y[None, :, :]
-    return -np.sqrt(np.einsum("nma,nma->nm", diff, diff))
+    if len(x_na) == 0 or len(y) == 0:
+        return np.zeros((len(x_na), len(y)))
+    return -scipy.spatial.distance.cdist(x_na, y)
 
 
 def orthonormalize_rotations(mat_n33: np.ndarray) -> np.ndarray:
@@ -159,7 +161,7 @@ class TPS:
         """
         x = _as_points(x_ma, "x_ma", min_points=0)
         diff_mna = x[:, None, :] - self.x_na[None, :, :]
-        dist_mn = np.sqrt(np.einsum("mna,mna->mn", diff_mna, diff_mna))
+        dist_mn = -tps_kernel(x, self.x_na)
         unit_mna = np.divide(diff_mna, dist_mn[:, :, None], out=np.zeros_like(diff_mna),
                              where=dist_mn[:, :, None] > 0)
         return self.lin_ag.T[None] - np.einsum("mna,ng->mga", unit_mna, self.w_ng)
@@ -198,13 +200,16 @@ def _null_basis(x_na: np.ndarray) -> np.ndarray:
     return basis
 
 
-def _check_distinct(x_na: np.ndarray, name: str) -> None:
-    k_nn = -tps_kernel(x_na)
-    np.fill_diagonal(k_nn, np.inf)
-    extent = float(np.ptp(x_na, axis=0).max()) if len(x_na) else 0.0
-    if len(x_na) > 1 and k_nn.min() <= 1e-9 * max(extent, 1e-300):
-        i, j = np.unravel_index(np.argmin(k_nn), k_nn.shape)
-        raise ValueError(f"{name} has duplicate points ({i} and {j}); a TPS needs distinct centres")
+def _check_distinct(x_na: np.ndarray, name: str) -> np.ndarray:
+    """Raise on (near-)duplicate points; returns the kernel matrix ``K_nn``."""
+    k_nn = tps_kernel(x_na)
+    if len(x_na) > 1:
+        dist = -k_nn + np.diag(np.full(len(x_na), np.inf))
+        extent = float(np.ptp(x_na, axis=0).max())
+        if dist.min() <= 1e-9 * max(extent, 1e-300):
+            i, j = np.unravel_index(np.argmin(dist), dist.shape)
+            raise ValueError(f"{name} has duplicate points ({i} and {j}); a TPS needs distinct centres")
+    return k_nn
 
 
 def fit_tps(
@@ -230,15 +235,16 @@ def fit_tps(
     if wt.shape != (n,) or np.any(wt < 0) or not np.all(np.isfinite(wt)):
         raise ValueError(f"wt_n must be a finite, non-negative ({n},) array")
     rot = _rot_coef_array(rot_coef)
-    _check_distinct(x, "x_na")
+    k_nn = _check_distinct(x, "x_na")
     limit = _single_thread_blas() if n <= _SINGLE_THREAD_MAX_POINTS else contextlib.nullcontext()
     with limit:
-        return _fit_weighted(x, y, bend_coef, rot, wt)
+        return _fit_weighted(x, y, k_nn, bend_coef, rot, wt)
 
 
-def _fit_weighted(x: np.ndarray, y: np.ndarray, bend_coef: float, rot: np.ndarray, wt: np.ndarray) -> TPS:
+def _fit_weighted(
+    x: np.ndarray, y: np.ndarray, k_nn: np.ndarray, bend_coef: float, rot: np.ndarray, wt: np.ndarray
+) -> TPS:
     n = x.shape[0]
-    k_nn = tps_kernel(x)
     q_nq = np.c_[np.ones(n), x, k_nn]
     basis = _null_basis(x)
     qn = q_nq @ basis
@@ -284,23 +290,28 @@ class TPSSolver:
     def from_points(cls, x_na: np.ndarray, *, rot_coef: float | Sequence[float] = ROT_COEF) -> TPSSolver:
         x = _as_points(x_na, "x_na", min_points=1)
         rot = _rot_coef_array(rot_coef)
-        _check_distinct(x, "x_na")
+        k_nn = _check_distinct(x, "x_na")
         limit = _single_thread_blas() if x.shape[0] <= _SINGLE_THREAD_MAX_POINTS else contextlib.nullcontext()
         with limit:
-            return cls._factorise(x, rot)
+            return cls._factorise(x, k_nn, rot)
 
     @classmethod
-    def _factorise(cls, x: np.ndarray, rot: np.ndarray) -> TPSSolver:
+    def _factorise(cls, x: np.ndarray, k_nn: np.ndarray, rot: np.ndarray) -> TPSSolver:
         n = x.shape[0]
-        k_nn = tps_kernel(x)
         basis = _null_basis(x)
         qn = np.c_[np.ones(n), x] @ basis[:4] + k_nn @ basis[4:]
         h0 = qn.T @ qn + basis[1:4].T @ (rot[:, None] * basis[1:4])
         bend = basis[4:].T @ k_nn @ basis[4:]
         try:
             chol = np.linalg.cholesky(h0)
-        except np.linalg.LinAlgError as err:
-            raise ValueError("TPS normal matrix is singular (degenerate points with rot_coef = 0?)") from err
+        except np.linalg.LinAlgError:
+            chol = None
+        pivots = np.abs(np.diag(chol)) if chol is not None else np.zeros(1)
+        if chol is None or pivots.min() ** 2 < 1e-13 * pivots.max() ** 2:
+            raise ValueError(
+                "TPS normal matrix is singular: coplanar or collinear points need rot_coef > 0 on the "
+                "axes they do not span"
+            )
         # M = L^-1 Kt L^-T, symmetric PSD
         tmp = scipy.linalg.solve_triangular(chol, bend, lower=True)
         m_pp = scipy.linalg.solve_triangular(chol, tmp.T, lower=True)

@@ -385,3 +385,22 @@ def tps_rpm_bij_batch(
             bend_i, rad_i, outlier_prior, outlier_frac, sinkhorn_iters,
             want_corr, out_comp_k4[k], out_vf_k3p[k], out_vg_k3s[k], corr_nm,
         )
+
+
+@njit(fastmath=True, cache=True)
+def tps_rpm_bij_batch_serial(
+    x_k3n, n_k, ef_kpn, pf_k, lamf_kp, hf_k3p,
+    y_3m, m, eg_sm, pg, lamg_s, hg_3s,
+    bend_i, rad_i, outlier_prior, outlier_frac, sinkhorn_iters,
+    want_corr, out_comp_k4, out_vf_k3p, out_vg_k3s, out_corr_knm,
+):
+    """``tps_rpm_bij_batch`` on the calling thread only: no threading layer (GNU OpenMP is not
+    fork-safe), for processes that are forked or that parallelise at a higher level."""
+    for k in range(x_k3n.shape[0]):
+        corr_nm = out_corr_knm[k] if want_corr else out_corr_knm[0]
+        _register_one(
+            x_k3n[k], n_k[k], ef_kpn[k], pf_k[k], lamf_kp[k], hf_k3p[k],
+            y_3m, m, eg_sm, pg, lamg_s, hg_3s,
+            bend_i, rad_i, outlier_prior, outlier_frac, sinkhorn_iters,
+            want_corr, out_comp_k4[k], out_vf_k3p[k], out_vg_k3s[k], corr_nm,
+        )

@@ -114,6 +114,22 @@ def closing_positions(
     return out
 
 
+def warped_closing_positions(
+    traj: BimanualTrajectory,
+    warp: Warp,
+    *,
+    which: Literal["first", "last"] = "first",
+    threshold: float = GRIPPER_THRESHOLD,
+) -> dict[GripperName, np.ndarray | None]:
+    """Where ``warp`` puts each gripper's first (or last) closing position of the *demo* trajectory
+    (3,), None if the gripper never closes. Same as ``closing_positions`` of the transferred trajectory,
+    without warping every frame (for the end-effector feature over a whole library)."""
+    out: dict[GripperName, np.ndarray | None] = {}
+    for name, pos in closing_positions(traj, which=which, threshold=threshold).items():
+        out[name] = None if pos is None else np.asarray(warp.transform_points(pos[None]), dtype=np.float64)[0]
+    return out
+
+
 def transfer_trajectory(
     traj: BimanualTrajectory, warp: Warp, *, params: TransferParams | None = None
 ) -> TransferResult:

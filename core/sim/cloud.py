@@ -22,8 +22,8 @@ class CloudParams:
     voxel_step: float = 0.001
     max_points: int = 150
     pixel: float = 0.003  # camera pixel edge (m): one visible point per pixel
-    axial_spacing: float = 0.0025  # surface sampling density along a capsule
-    n_around: int = 16  # samples around a capsule's circumference (only the upper ones are kept)
+    axial_spacing: float = 0.002  # surface sampling density along a capsule (finer than pixel)
+    n_around: int = 20  # samples around a capsule's circumference (only the upper ones are kept)
     table_clearance: float = 0.0005  # points closer than this above the table top are not seen
 
     def __post_init__(self) -> None:

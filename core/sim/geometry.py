@@ -109,7 +109,8 @@ def joint_gaps(position_l3: np.ndarray, quaternion_l4: np.ndarray, link_length: 
 
 
 def segment_distances(a0_k3: np.ndarray, a1_k3: np.ndarray, b0_k3: np.ndarray, b1_k3: np.ndarray) -> np.ndarray:
-    """Minimum distance (K,) between segments [a0, a1] and [b0, b1], row by row."""
+    """Minimum distance (K,) between segments [a0, a1] and [b0, b1], row by row (Ericson, Real-Time
+    Collision Detection 5.1.9; degenerate segments are points)."""
     d1 = a1_k3 - a0_k3
     d2 = b1_k3 - b0_k3
     r = a0_k3 - b0_k3
@@ -118,17 +119,27 @@ def segment_distances(a0_k3: np.ndarray, a1_k3: np.ndarray, b0_k3: np.ndarray, b
     f = np.einsum("kd,kd->k", d2, r)
     c = np.einsum("kd,kd->k", d1, r)
     b = np.einsum("kd,kd->k", d1, d2)
+    eps = 1e-18
+    a_ok = a > eps
+    e_ok = e > eps
+    safe_a = np.where(a_ok, a, 1.0)
+    safe_e = np.where(e_ok, e, 1.0)
     denom = a * e - b * b
-    eps = 1e-15
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s = np.where(denom > eps, np.clip((b * f - c * e) / np.where(denom > eps, denom, 1.0), 0.0, 1.0), 0.0)
-        t = (b * s + f) / np.where(e > eps, e, 1.0)
-    # Clamp t to [0, 1] and recompute s where needed (Ericson, Real-Time Collision Detection 5.1.9).
-    t_lo = t < 0
-    t_hi = t > 1
-    s = np.where(t_lo, np.clip(-c / np.where(a > eps, a, 1.0), 0.0, 1.0), s)
-    s = np.where(t_hi, np.clip((b - c) / np.where(a > eps, a, 1.0), 0.0, 1.0), s)
+    general = a_ok & e_ok
+    s = np.where(general & (denom > eps), np.clip((b * f - c * e) / np.where(denom > eps, denom, 1.0), 0.0, 1.0), 0.0)
+    t = np.where(general, (b * s + f) / safe_e, 0.0)
+    # general case: clamp t and recompute s
+    lo = general & (t < 0.0)
+    hi = general & (t > 1.0)
+    s = np.where(lo, np.clip(-c / safe_a, 0.0, 1.0), s)
+    s = np.where(hi, np.clip((b - c) / safe_a, 0.0, 1.0), s)
     t = np.clip(t, 0.0, 1.0)
+    # second segment a point: project onto the first; first a point: project onto the second
+    only_a = a_ok & ~e_ok
+    s = np.where(only_a, np.clip(-c / safe_a, 0.0, 1.0), s)
+    only_b = ~a_ok & e_ok
+    s = np.where(only_b, 0.0, s)
+    t = np.where(only_b, np.clip(f / safe_e, 0.0, 1.0), t)
     p = a0_k3 + s[:, None] * d1
     q = b0_k3 + t[:, None] * d2
     return np.linalg.norm(p - q, axis=1)

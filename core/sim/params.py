@@ -85,8 +85,14 @@ class SimParams:
     """
 
     dt: float = 1.0 / 240.0
-    solver_iterations: int = 4
-    joint_inner_iterations: int = 4  # extra Gauss-Seidel sweeps over joints per solver iteration
+    solver_iterations: int = 6
+    joint_inner_iterations: int = 2  # Gauss-Seidel sweeps over joints per solver iteration
+    # "contact mode": while a gripper holds the rope and the rope touches itself (axes closer than
+    # 2 r + contact_mode_margin) or a held capsule lags more than contact_mode_lag behind its gripper
+    contact_solver_iterations: int = 15
+    contact_joint_inner_iterations: int = 1
+    contact_mode_margin: float = 0.003
+    contact_mode_lag: float = 0.003
     joint_erp: float = 0.8
     contact_erp: float = 0.2
     contact_breaking_threshold: float = 0.005
@@ -101,7 +107,8 @@ class SimParams:
         ratio = FRAME_DT / self.dt
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise ValueError(f"FRAME_DT / dt must be a positive integer, got {ratio}")
-        if self.solver_iterations < 1 or self.joint_inner_iterations < 1:
+        if min(self.solver_iterations, self.joint_inner_iterations, self.contact_solver_iterations,
+               self.contact_joint_inner_iterations) < 1:
             raise ValueError("solver iteration counts must be >= 1")
         if self.settle_window < 1 or self.settle_max_steps < 0:
             raise ValueError("settle_window must be >= 1 and settle_max_steps >= 0")
@@ -122,7 +129,8 @@ class GripperParams:
     ``tip_margin`` accepts rope just beyond the fingertips. Grasped capsules are held by a
     ``JOINT_FIXED`` constraint of at most ``max_force`` each, so a rope pulled harder than that lags
     behind the gripper; beyond ``slip_distance`` it slips out (reported), instead of the solver
-    stretching the rope or pulling one strand through another.
+    stretching the rope or pulling one strand through another. ``max_force`` is the gripper's total,
+    shared equally by the capsules it holds.
     """
 
     finger_half_width: float = 0.012

@@ -64,6 +64,7 @@ class Diagnostics:
     exploded: bool
     closest_pair: tuple[int, int] = (-1, -1)
     closest_frame: int = -1
+    contact_mode_frames: int = 0  # frames simulated with the contact-mode solver settings
 
 
 @dataclass(frozen=True)

@@ -60,6 +60,7 @@ _EXPLODED_RADIUS = 10.0
 class _Hold:
     constraint: int
     capsule: int
+    max_force: float  # this attachment's share of the gripper's force
     rel_44: np.ndarray  # capsule pose in the gripper's tool frame at grasp time
     rel_quat_4: np.ndarray  # its rotation as an xyzw quaternion
 
@@ -196,14 +197,27 @@ class RopeWorld:
         for _ in range(n):
             self._physics_step()
 
-    def _physics_step(self) -> None:
+    def _physics_step(self, *, reanchor: bool = True) -> None:
         """One physics step; a plastic rope adopts its current bends as rest shape every
-        ``sim.substeps`` steps (counted from the last rebuild), i.e. at trajectory frame boundaries."""
+        ``sim.substeps`` steps (counted from the last rebuild), i.e. at trajectory frame boundaries
+        (``execute`` does that itself, with the poses it reads anyway)."""
         p.stepSimulation(physicsClientId=self._cid)
         self._state = None
         self._steps_since_build += 1
-        if self._bends and self.rope.bend_model == "plastic" and self._steps_since_build % self.sim.substeps == 0:
+        if (reanchor and self._bends and self.rope.bend_model == "plastic"
+                and self._steps_since_build % self.sim.substeps == 0):
             self._reanchor()
+
+    def _set_contact_mode(self, on: bool) -> None:
+        if on == self._contact_mode:
+            return
+        self._contact_mode = on
+        sim = self.sim
+        p.setPhysicsEngineParameter(
+            numSolverIterations=sim.contact_solver_iterations if on else sim.solver_iterations,
+            numNonContactInnerIterations=sim.contact_joint_inner_iterations if on else sim.joint_inner_iterations,
+            physicsClientId=self._cid,
+        )
 
     def _reanchor(self, quat_l4: np.ndarray | None = None) -> None:
         if quat_l4 is None:
@@ -267,16 +281,15 @@ class RopeWorld:
         n_steps = 0
         sub = self.sim.substeps
         u_s = np.arange(1, sub + 1) / sub
-        max_force = self.gripper.max_force
+        contact_distance = 2.0 * self.rope.radius + self.sim.contact_mode_margin
         for t in range(n_frames - 1):
             for g in range(2):
                 if not closed_gt[g, t] and closed_gt[g, t + 1]:
-                    pos, quat = self._read_poses()
                     grasps.append(self._grasp(g, t, hmat_gt44[g, t], float(opening_gt[g, t]), pos, quat, holds))
                 elif closed_gt[g, t] and not closed_gt[g, t + 1]:
                     self._release(holds[g])
             active = [g for g in range(2) if holds[g]]
-            # constraint targets for every substep of this frame interval: (hold, substep) -> pose
+            # constraint targets for every substep of this frame interval
             plans = []
             for g in active:
                 gpos_s3, gquat_s4 = self._interpolate(hmat_gt44[g, t], hmat_gt44[g, t + 1], quat_gt4[g, t],
@@ -285,27 +298,40 @@ class RopeWorld:
                 for h in holds[g]:
                     tp_s3 = gpos_s3 + grot_s33 @ h.rel_44[:3, 3]
                     tq_s4 = quat_multiply(gquat_s4, h.rel_quat_4[None])
-                    plans.append((h.constraint, tp_s3.tolist(), tq_s4.tolist()))
+                    plans.append((h.constraint, tp_s3.tolist(), tq_s4.tolist(), h.max_force))
             for s in range(sub):
-                for constraint, tp, tq in plans:
+                for constraint, tp, tq, force in plans:
                     p.changeConstraint(constraint, jointChildPivot=tp[s], jointChildFrameOrientation=tq[s],
-                                       maxForce=max_force, physicsClientId=cid)
-                self._physics_step()
+                                       maxForce=force, physicsClientId=cid)
+                self._physics_step(reanchor=False)
                 n_steps += 1
             pos, quat = self._read_poses()
             record = (t + 1) % record_every == 0 or t + 1 == n_frames - 1
             if not rec.frame(t + 1, pos, quat, hmat_gt44[:, t + 1], opening_gt[:, t + 1], record=record):
                 break  # exploded
+            if self._bends and self.rope.bend_model == "plastic":
+                self._reanchor(quat)
+            max_lag = 0.0
             for g in active:
                 for h in list(holds[g]):
                     target = hmat_gt44[g, t + 1] @ h.rel_44
-                    if np.linalg.norm(pos[h.capsule] - target[:3, 3]) > self.gripper.slip_distance:
+                    lag = float(np.linalg.norm(pos[h.capsule] - target[:3, 3]))
+                    if lag > self.gripper.slip_distance:
                         p.removeConstraint(h.constraint, physicsClientId=cid)
                         holds[g].remove(h)
                         slips.append(SlipEvent(GRIPPERS[g], t + 1, h.capsule))
+                    else:
+                        max_lag = max(max_lag, lag)
+            # Spend solver iterations where strands can be forced through each other: while the rope
+            # is held and either touches itself or is pulled hard (its held capsules lag behind).
+            holding = any(holds[g] for g in range(2))
+            self._set_contact_mode(holding and (rec.last_distance < contact_distance
+                                                or max_lag > self.sim.contact_mode_lag))
+            rec.contact_mode_frames += int(self._contact_mode)
         held_at_end = tuple(GRIPPERS[g] for g in range(2) if holds[g])
         for g in range(2):
             self._release(holds[g])
+        self._set_contact_mode(False)
         if rec.exploded:
             # keep the world usable: back to the last finite poses, at rest
             final = RopeState.at_rest(rec.last_pos, rec.last_quat, link_length=self.rope.link_length)
@@ -342,6 +368,7 @@ class RopeWorld:
         picked = self.capsules_between_fingers(hmat_44, gap, pos_l3, quat_l4)
         inv = np.linalg.inv(hmat_44)
         rot_l33 = quat_to_matrix(quat_l4[picked]) if picked else np.zeros((0, 3, 3))
+        share = self.gripper.max_force / max(len(picked), 1)
         for k, idx in enumerate(picked):
             cap = np.eye(4)
             cap[:3, :3] = rot_l33[k]
@@ -349,9 +376,9 @@ class RopeWorld:
             cid = p.createConstraint(self._bodies[idx], -1, -1, -1, p.JOINT_FIXED, [0, 0, 0], [0, 0, 0],
                                      pos_l3[idx].tolist(), [0, 0, 0, 1], quat_l4[idx].tolist(),
                                      physicsClientId=self._cid)
-            p.changeConstraint(cid, maxForce=self.gripper.max_force, physicsClientId=self._cid)
+            p.changeConstraint(cid, maxForce=share, physicsClientId=self._cid)
             rel = inv @ cap
-            holds[g].append(_Hold(cid, idx, rel, matrix_to_quat(rel[None, :3, :3])[0]))
+            holds[g].append(_Hold(cid, idx, share, rel, matrix_to_quat(rel[None, :3, :3])[0]))
         return GraspEvent(GRIPPERS[g], frame, tuple(picked))
 
     def _release(self, holds: list[_Hold]) -> None:
@@ -422,6 +449,7 @@ class RopeWorld:
         self._bodies = bodies
         self._bends = bends
         self._steps_since_build = 0
+        self._contact_mode = False
 
     def _read_poses(self) -> tuple[np.ndarray, np.ndarray]:
         cid = self._cid
@@ -506,6 +534,8 @@ class _Recorder:
         self.min_dist = math.inf
         self.min_pair = (-1, -1)
         self.min_frame = -1
+        self.last_distance = math.inf
+        self.contact_mode_frames = 0
         self.max_table_pen = 0.0
         self.fell = False
         self.exploded = False
@@ -527,6 +557,7 @@ class _Recorder:
             gap = float(np.sqrt(np.max(np.einsum("ld,ld->l", end_l3[:-1] - start_l3[1:], end_l3[:-1] - start_l3[1:]))))
             self.max_gap = max(self.max_gap, gap)
         d, pair = min_segment_pair_distance(start_l3, end_l3, cap=self.distance_cap, link_length=ll)
+        self.last_distance = d
         if d < self.min_dist:
             self.min_dist, self.min_pair, self.min_frame = d, pair, t
         zmin = float(nodes[:, 2].min())
@@ -549,6 +580,7 @@ class _Recorder:
             min_capsule_distance=self.min_dist,
             closest_pair=self.min_pair,
             closest_frame=self.min_frame,
+            contact_mode_frames=self.contact_mode_frames,
             max_table_penetration=max(0.0, self.max_table_pen),
             left_table=self.fell or outside,
             exploded=self.exploded,

@@ -747,7 +747,31 @@ def test_collinear_overlaps_and_flat_ropes_are_deterministic() -> None:
     flat = cut_core(Shape(trefoil_unit), clear_cuts(Shape(trefoil_unit))[0], 70)
     flat[:, 2] = 0.0
     assert knot_type(flat) == "unknot"
-    assert crossing_count(flat) == 3
+    assert [c.over == c.j for c in find_crossings(flat)] == [True] * 3
+
+
+def test_grid_ropes_full_of_exact_degeneracies() -> None:
+    """Nodes on a 4 x 4 grid: coincident nodes, crossings at nodes, collinear overlaps everywhere.
+
+    With the height rising (falling) along the rope it is unknotted whatever the projection, in
+    all four exact quarter-turns. Random heights: no error and deterministic answers."""
+    rng = np.random.default_rng(1)
+    quarter = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    needed_fallback = 0
+    for _ in range(150):
+        n = int(rng.integers(4, 14))
+        xy = rng.integers(0, 4, (n, 2)).astype(float)
+        for z in (0.01 * np.arange(n), -0.01 * np.arange(n)):
+            rope = np.column_stack([xy, z])
+            for k in range(4):
+                assert knot_type(rope @ np.linalg.matrix_power(quarter, k).T) == "unknot"
+        rope = np.column_stack([xy, rng.uniform(0.0, 1.0, n)])
+        assert analyze(rope) == analyze(rope.copy())
+        try:
+            knots._analyze(knots._projected(rope))
+        except knots._InconsistentDiagram:
+            needed_fallback += 1
+    assert needed_fallback > 0  # the fallback jitters really were exercised
 
 
 def test_tiny_ropes() -> None:

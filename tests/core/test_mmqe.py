@@ -158,8 +158,8 @@ def test_mmqe_two_step_chain_closed_form(D, w_expected):
 def test_failure_state_and_offset_by_hand():
     # One goal state (single action, phi = 1) and one failure state (single action, phi = 1):
     # goal wants w = 9, the failure wants w <= -10. Without an offset they fight:
-    # min w^2 + D |w - 9| + D max(0, w + 10): with D = 1 the optimum is w = 0.5 (goal pull only,
-    # the failure slack's slope D cancels the goal slope D on (-10, 9): w^2 minimal at 0).
+    # min w^2 + D |w - 9| + D max(0, w + 10): on (-10, 9) the failure slope +D cancels the goal
+    # slope -D, leaving w^2: w = 0, failure slack 10.
     goal = [LabelledExecution(states=(one_state([[1.0]]),))]
     fail = [FailureState(phi_am=np.array([[1.0]]))]
     sol = solve_mmqe(goal, fail, params=MMQEParams(D=1.0))

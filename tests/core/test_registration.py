@@ -135,6 +135,8 @@ def test_batch_and_single_registration_agree_exactly_for_mixed_cloud_sizes():
         assert single.corr_nm.shape == (len(demo), len(scene))
         assert np.all(single.corr_nm.sum(axis=1) <= 1 + 1e-5)
     np.testing.assert_array_equal(batch.costs(scene), costs)  # deterministic
+    serial = BatchRegistrar(demos, params=CHEAP, parallel=False).costs(scene, return_components=True)
+    np.testing.assert_allclose(serial[1], comps, rtol=1e-12)
     assert list(batch.n_points) == [len(d) for d in demos]
 
 
@@ -189,6 +191,25 @@ def test_bad_clouds_are_rejected(cloud, match):
         register(good, cloud)
     with pytest.raises(ValueError, match=match):
         BatchRegistrar([good, cloud])
+
+
+def test_kernel_exp_is_accurate_and_cuts_to_zero():
+    from numba import njit
+
+    from core.tps_rpm_kernel import _exp_nonpos
+
+    @njit(fastmath=True)
+    def vec_exp(a, out):
+        for i in range(a.size):
+            out[i] = _exp_nonpos(a[i])
+
+    a = -np.linspace(0.0, 60.0, 20001).astype(np.float32)
+    out = np.empty_like(a)
+    vec_exp(a, out)
+    ref = np.exp(a.astype(np.float64))
+    live = a >= -50
+    assert np.max(np.abs(out[live] - ref[live]) / ref[live]) < 1e-5
+    assert np.all(out[~live] == 0.0)
 
 
 def test_empty_library_is_rejected():

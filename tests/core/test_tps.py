@@ -80,6 +80,12 @@ def test_spectral_solver_matches_dense_fit(shape):
         assert g.bending_cost() >= 0
 
 
+def test_spectral_solver_rejects_coplanar_points_without_rotation_regulariser():
+    with pytest.raises(ValueError, match="singular"):
+        TPSSolver.from_points(_points(16, planar=True), rot_coef=0.0)
+    TPSSolver.from_points(_points(16), rot_coef=0.0)  # a volume is fine
+
+
 def test_rotation_regulariser_penalises_tilt_more_than_in_plane_turn():
     x = _points(8, planar=True)
     x[:, 2] = np.random.default_rng(9).uniform(0, 0.05, len(x))

@@ -12,6 +12,7 @@ from core.transfer import (
     closing_positions,
     split_at_gripper_events,
     transfer_trajectory,
+    warped_closing_positions,
 )
 from tests.core.synthetic_ropes import perturbed_scene, rigid_warp, rope_cloud, tps_warp
 
@@ -107,6 +108,11 @@ def test_transfer_through_a_registration_gives_proper_rotations_near_the_scene_r
         assert grasp is not None
         want = truth(closing_poses(traj, name)[:, :3, 3])[0]
         assert np.linalg.norm(grasp - want) < 0.01
+        direct = warped_closing_positions(traj, reg)[name]
+        assert direct is not None
+        np.testing.assert_allclose(direct, grasp, atol=1e-12)
+    never = BimanualTrajectory(l=traj.l, r=GripperTrajectory.still(np.eye(4), T))
+    assert warped_closing_positions(never, reg)["r"] is None
 
 
 def test_below_table_and_out_of_reach_flags():
