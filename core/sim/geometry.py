@@ -8,6 +8,7 @@ from ``centre - h * axis`` to ``centre + h * axis`` with ``h = link_length / 2``
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 _Z = np.array([0.0, 0.0, 1.0])
 
@@ -86,11 +87,17 @@ def rotation_angle(q0_4: np.ndarray, q1_4: np.ndarray) -> float:
     return float(2.0 * np.arccos(min(1.0, abs(float(q0 @ q1)))))
 
 
+def quat_z_axis(quat_k4: np.ndarray) -> np.ndarray:
+    """The rotated z axis (K, 3) of unit xyzw quaternions (K, 4): the capsule axis direction."""
+    q = np.asarray(quat_k4, dtype=np.float64)
+    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    return np.stack([2 * (x * z + y * w), 2 * (y * z - x * w), 1 - 2 * (x * x + y * y)], axis=1)
+
+
 def capsule_ends(position_l3: np.ndarray, quaternion_l4: np.ndarray, link_length: float) -> tuple[np.ndarray, np.ndarray]:
-    """Start and end points (L, 3) each of the capsules' axis segments."""
+    """Start and end points (L, 3) each of the capsules' axis segments (unit quaternions)."""
     pos = _check("position_l3", position_l3, (3,))
-    axis_l3 = quat_to_matrix(quaternion_l4)[:, :, 2]
-    half = 0.5 * link_length * axis_l3
+    half = 0.5 * link_length * quat_z_axis(quaternion_l4)
     return pos - half, pos + half
 
 
@@ -173,26 +180,20 @@ def min_segment_pair_distance(start_l3: np.ndarray, end_l3: np.ndarray, *, cap: 
     if n < 3:
         return cap, (-1, -1)
     centre_l3 = 0.5 * (start_l3 + end_l3)
-    i, j = _pairs(n)
-    diff = centre_l3[i] - centre_l3[j]
-    near = np.flatnonzero(np.einsum("pd,pd->p", diff, diff) < (cap + link_length) ** 2)
-    if len(near) == 0:
+    # candidate pairs: centres closer than cap + link_length (a k-d tree is ~3x faster than all pairs)
+    pairs = cKDTree(centre_l3).query_pairs(cap + link_length, output_type="ndarray")
+    if len(pairs) == 0:
         return cap, (-1, -1)
-    i, j = i[near], j[near]
+    pairs = pairs[np.abs(pairs[:, 1] - pairs[:, 0]) >= 2]
+    if len(pairs) == 0:
+        return cap, (-1, -1)
+    i, j = pairs[:, 0], pairs[:, 1]
     d = segment_distances(start_l3[i], end_l3[i], start_l3[j], end_l3[j])
     k = int(np.argmin(d))
     if d[k] >= cap:
         return cap, (-1, -1)
-    return float(d[k]), (int(i[k]), int(j[k]))
-
-
-_PAIR_CACHE: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-
-
-def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
-    if n not in _PAIR_CACHE:
-        _PAIR_CACHE[n] = nonneighbour_pairs(n)
-    return _PAIR_CACHE[n]
+    lo, hi = sorted((int(i[k]), int(j[k])))
+    return float(d[k]), (lo, hi)
 
 
 def polyline_length(nodes_n3: np.ndarray) -> float:

@@ -95,6 +95,7 @@ class SimParams:
     contact_mode_lag: float = 0.003
     joint_erp: float = 0.8
     contact_erp: float = 0.2
+    cone_friction: bool = True  # Bullet's cone friction model (False: cheaper pyramid approximation)
     contact_breaking_threshold: float = 0.005
     gravity: float = 9.81
     settle_tolerance: float = 0.001

@@ -407,6 +407,7 @@ class RopeWorld:
             numNonContactInnerIterations=sim.joint_inner_iterations,
             erp=sim.joint_erp,
             contactERP=sim.contact_erp,
+            enableConeFriction=int(sim.cone_friction),
             deterministicOverlappingPairs=1,
             contactBreakingThreshold=sim.contact_breaking_threshold,
             physicsClientId=cid,
@@ -453,23 +454,15 @@ class RopeWorld:
 
     def _read_poses(self) -> tuple[np.ndarray, np.ndarray]:
         cid = self._cid
-        pos = np.empty((len(self._bodies), 3))
-        quat = np.empty((len(self._bodies), 4))
-        for i, b in enumerate(self._bodies):
-            pp, qq = p.getBasePositionAndOrientation(b, physicsClientId=cid)
-            pos[i] = pp
-            quat[i] = qq
-        return pos, quat
+        get = p.getBasePositionAndOrientation
+        poses = [get(b, physicsClientId=cid) for b in self._bodies]
+        return np.array([q[0] for q in poses]), np.array([q[1] for q in poses])
 
     def _read_full(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         pos, quat = self._read_poses()
-        lin = np.empty_like(pos)
-        ang = np.empty_like(pos)
-        for i, b in enumerate(self._bodies):
-            v, w = p.getBaseVelocity(b, physicsClientId=self._cid)
-            lin[i] = v
-            ang[i] = w
-        return pos, quat, lin, ang
+        cid = self._cid
+        vel = [p.getBaseVelocity(b, physicsClientId=cid) for b in self._bodies]
+        return pos, quat, np.array([v[0] for v in vel]), np.array([v[1] for v in vel])
 
     @property
     def client_id(self) -> int:
@@ -546,25 +539,25 @@ class _Recorder:
 
     def frame(self, t: int, pos_l3: np.ndarray, quat_l4: np.ndarray, hmat_g44: np.ndarray, opening_g: np.ndarray,
               *, record: bool) -> bool:
-        if not np.all(np.isfinite(pos_l3)) or float(np.max(np.abs(pos_l3))) > _EXPLODED_RADIUS:
+        if not np.isfinite(pos_l3).all() or np.abs(pos_l3).max() > _EXPLODED_RADIUS:
             self.exploded = True
             return False
         self.last_pos, self.last_quat = pos_l3, quat_l4
         ll = self.rope.link_length
         start_l3, end_l3 = capsule_ends(pos_l3, quat_l4, ll)
-        nodes = np.concatenate([start_l3[:1], 0.5 * (end_l3[:-1] + start_l3[1:]), end_l3[-1:]], axis=0)
         if len(start_l3) > 1:
-            gap = float(np.sqrt(np.max(np.einsum("ld,ld->l", end_l3[:-1] - start_l3[1:], end_l3[:-1] - start_l3[1:]))))
-            self.max_gap = max(self.max_gap, gap)
+            gap_l3 = end_l3[:-1] - start_l3[1:]
+            self.max_gap = max(self.max_gap, float(np.sqrt((gap_l3 * gap_l3).sum(axis=1).max())))
         d, pair = min_segment_pair_distance(start_l3, end_l3, cap=self.distance_cap, link_length=ll)
         self.last_distance = d
         if d < self.min_dist:
             self.min_dist, self.min_pair, self.min_frame = d, pair, t
-        zmin = float(nodes[:, 2].min())
+        zmin = min(float(start_l3[:, 2].min()), float(end_l3[:, 2].min()))
         self.max_table_pen = max(self.max_table_pen, self.table.top + self.rope.radius - zmin)
         if zmin < self.table.top - 2.0 * self.rope.radius:
             self.fell = True
         if record:
+            nodes = np.concatenate([start_l3[:1], 0.5 * (end_l3[:-1] + start_l3[1:]), end_l3[-1:]], axis=0)
             self.frames.append(t)
             self.nodes.append(nodes)
             self.hmats.append(np.array(hmat_g44))
