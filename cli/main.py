@@ -10,7 +10,7 @@ import argparse
 import importlib
 import sys
 
-COMMAND_MODULES = ["cli.demo", "cli.serve", "cli.export"]
+COMMAND_MODULES = ["cli.serve", "cli.export", "cli.learning", "cli.library", "cli.tasks"]
 
 
 class CliError(Exception):

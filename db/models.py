@@ -10,7 +10,8 @@ g = grippers, d = feature dimensions; a rope *state* is whatever ``core.sim`` sa
 
     Execution.initial_state, Step.state, FailureState.state, Candidate.outcome_state: rope states
     Step.cloud_xyz, FailureState.cloud_xyz                                           (n, 3)
-    Candidate.replay_rope (t, k, 3), Candidate.replay_grippers (t, g, 4, 4)
+    Candidate.replay_rope (t, k, 3), Candidate.replay_grippers (t, g, 4, 4) tool frames,
+    Candidate.replay_opening (t, g) finger gaps, Candidate.replay_time (t,) seconds from the start
     TrainedModel.weights                                                             (d,)
 """
 
@@ -194,6 +195,11 @@ class Candidate(Base):
     outcome_state: Mapped[np.ndarray | None] = mapped_column(NumpyArray())
     replay_rope: Mapped[np.ndarray | None] = mapped_column(NumpyArray())
     replay_grippers: Mapped[np.ndarray | None] = mapped_column(NumpyArray())
+    replay_opening: Mapped[np.ndarray | None] = mapped_column(NumpyArray())
+    replay_time: Mapped[np.ndarray | None] = mapped_column(NumpyArray())
+    # Set when a labeler asked for the simulation; a pending candidate with it set is queued (and
+    # is queued again after a restart).
+    requested_at: Mapped[dt.datetime | None]
     sim_seconds: Mapped[float | None] = mapped_column(Float)
     updated_at: Mapped[dt.datetime] = mapped_column(default=utcnow, onupdate=utcnow)
 

@@ -15,11 +15,13 @@ lifespan the same way (start after the worker, stop before it).
 from __future__ import annotations
 
 import logging
+import threading
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
 from fastapi import Depends, FastAPI
 from fastapi.routing import APIRoute
+from sqlalchemy.orm import Session, sessionmaker
 from starlette.concurrency import run_in_threadpool
 
 from db.migrate import upgrade_to_head
@@ -29,7 +31,13 @@ from server.errors import error_responses, install_error_handlers
 from server.jobs.registry import import_job_modules, job_modules
 from server.jobs.service import mark_running_jobs_interrupted
 from server.jobs.worker import JobWorker
+from server.labeling.events import EventBroker
+from server.labeling.libraries import LibraryRegistry, default_library_paths
+from server.labeling.service import LabelingContext, recover
+from server.labeling.simulator import SimulationService, reset_running
+from server.labeling.tasks import task_info
 from server.routes import evaluations, executions, exports, health, jobs, labelers, models
+from server.routes.pages import mount_pages
 from server.settings import Settings, settings_from_env
 from server.version import VERSION
 
@@ -78,13 +86,48 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
     app.state.engine = engine
     app.state.session_factory = session_factory
     app.state.worker = worker
+    labeling = await run_in_threadpool(_start_labeling, settings, session_factory)
+    app.state.labeling = labeling
     log.info("knotlab %s: database at revision %s, job worker %s", VERSION, revision, "on" if worker else "off")
     try:
         yield
     finally:
+        labeling.broker.close()
+        if labeling.viewer is not None:
+            await run_in_threadpool(labeling.viewer.stop)
+        await run_in_threadpool(labeling.simulator.stop)
         if worker is not None:
             await run_in_threadpool(worker.stop)
         engine.dispose()
+
+
+def _start_labeling(settings: Settings, session_factory: sessionmaker[Session]) -> LabelingContext:
+    """Libraries, the candidate-simulation pool, the event broker and the viser viewer."""
+    paths = settings.library_paths if settings.library_paths is not None else default_library_paths()
+    libraries = LibraryRegistry.load(paths, session_factory)
+    n_reset = reset_running(session_factory)
+    if n_reset:
+        log.warning("%d candidate simulations were running when the server stopped: queued again", n_reset)
+    simulator = SimulationService(session_factory, workers=settings.sim_workers,
+                                  max_frames=settings.replay_max_frames)
+    labeling = LabelingContext(settings=settings, session_factory=session_factory, libraries=libraries,
+                               simulator=simulator, broker=EventBroker())
+    simulator.listener = labeling.candidate_changed
+    simulator.start()
+    if libraries.loaded:
+        first = next(iter(libraries.loaded.values()))
+        simulator.warm_up(task_info(first.task).mdp)
+        # Compile/load the registration kernel off the request path.
+        threading.Thread(target=lambda: [lib.rank(lib.library[0].cloud_n3) for lib in libraries.loaded.values()],
+                         name="registration-warm-up", daemon=True).start()
+    if settings.viser_enabled:
+        from server.viewer.bridge import ViewerBridge
+
+        labeling.viewer = ViewerBridge.start(settings=settings, session_factory=session_factory)
+    n_requeued = recover(labeling)
+    if n_requeued:
+        log.info("re-queued %d requested candidate simulations", n_requeued)
+    return labeling
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -111,4 +154,5 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             dependencies=[Depends(require_access)],
             responses=error_responses(401, 403),
         )
+    mount_pages(app)  # the browser pages and their assets (web/)
     return app

@@ -11,6 +11,14 @@ by ``settings_from_env`` (the app factory calls it when it is given no settings)
     KNOTLAB_JOB_CANCEL_GRACE_SECONDS   then a cancelled job's process is killed 10
     KNOTLAB_RETRAIN_EVERY_N_EXECUTIONS retrain + evaluate after every N completed executions (0 = off)
     KNOTLAB_START_WORKER               run the job worker in this app (1/0)  1
+    KNOTLAB_LIBRARY_PATHS              task=path,... demonstration libraries  the shipped core/data/{task}_library.h5
+    KNOTLAB_SIM_WORKERS                processes simulating candidates     2
+    KNOTLAB_AUTO_SIMULATE              candidates simulated when a step opens (0 = on request only)  10
+    KNOTLAB_REPLAY_MAX_FRAMES          frames kept per candidate replay     60
+    KNOTLAB_VISER                      run the viser 3-D viewer (1/0)       1
+    KNOTLAB_VISER_PORT                 its port (0 = any free; viser moves to port+1 if busy)  8080
+    KNOTLAB_VIEWER_PROXY               serve viser through the app at /viser/ (1/0; default: when
+                                       bound beyond localhost)
 """
 
 from __future__ import annotations
@@ -52,6 +60,14 @@ class Settings:
     job_cancel_grace_seconds: float = 10.0
     retrain_every_n_executions: int = 0
     start_worker: bool = True
+    # None: the shipped libraries (core/data/{task}_library.h5) of every known task that exist.
+    library_paths: tuple[tuple[str, str], ...] | None = None
+    sim_workers: int = 2
+    auto_simulate: int = 10
+    replay_max_frames: int = 60
+    viser_enabled: bool = True
+    viser_port: int = 8080
+    viewer_proxy: bool | None = None
 
     def __post_init__(self) -> None:
         if not self.database_url:
@@ -68,6 +84,18 @@ class Settings:
         for name in ("job_poll_seconds", "job_progress_seconds", "job_cancel_grace_seconds"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.sim_workers < 1:
+            raise ValueError(f"sim_workers must be >= 1, got {self.sim_workers}")
+        if self.auto_simulate < 0:
+            raise ValueError(f"auto_simulate must be >= 0, got {self.auto_simulate}")
+        if self.replay_max_frames < 2:
+            raise ValueError(f"replay_max_frames must be >= 2, got {self.replay_max_frames}")
+        if not 0 <= self.viser_port < 65536:
+            raise ValueError(f"viser_port must be in 0..65535, got {self.viser_port}")
+        if self.library_paths is not None:
+            tasks = [task for task, _ in self.library_paths]
+            if len(set(tasks)) != len(tasks):
+                raise ValueError(f"library_paths names a task twice: {tasks}")
         if self.retrain_every_n_executions < 0:
             raise ValueError(f"retrain_every_n_executions must be >= 0, got {self.retrain_every_n_executions}")
         if self.requires_token and self.token is None:
@@ -75,6 +103,11 @@ class Settings:
                 f"host {self.host!r} is reachable from other machines: an access token is required "
                 "(KNOTLAB_TOKEN or --token)"
             )
+
+    @property
+    def proxy_viewer(self) -> bool:
+        """Whether pages embed viser through the app's /viser/ proxy (rather than its own port)."""
+        return self.viewer_proxy if self.viewer_proxy is not None else self.requires_token
 
     @property
     def requires_token(self) -> bool:
@@ -106,6 +139,22 @@ def _modules(raw: str) -> tuple[str, ...]:
     return tuple(part.strip() for part in raw.split(",") if part.strip())
 
 
+def _library_paths(raw: str) -> tuple[tuple[str, str], ...]:
+    pairs = []
+    for part in raw.split(","):
+        if not part.strip():
+            continue
+        task, sep, path = part.partition("=")
+        if not sep or not task.strip() or not path.strip():
+            raise ValueError(f"expected task=path, got {part!r}")
+        pairs.append((task.strip(), path.strip()))
+    return tuple(pairs)
+
+
+def _optional_bool(raw: str) -> bool | None:
+    return None if raw.lower() in ("auto", "") else _bool(raw)
+
+
 def settings_from_env(environ: Mapping[str, str] | None = None) -> Settings:
     """Settings from ``KNOTLAB_*`` variables of ``environ`` (default ``os.environ``)."""
     env = os.environ if environ is None else environ
@@ -122,4 +171,11 @@ def settings_from_env(environ: Mapping[str, str] | None = None) -> Settings:
         job_cancel_grace_seconds=_parse(env, "JOB_CANCEL_GRACE_SECONDS", float, defaults.job_cancel_grace_seconds),
         retrain_every_n_executions=_parse(env, "RETRAIN_EVERY_N_EXECUTIONS", int, defaults.retrain_every_n_executions),
         start_worker=_parse(env, "START_WORKER", _bool, defaults.start_worker),
+        library_paths=_parse(env, "LIBRARY_PATHS", _library_paths, None),
+        sim_workers=_parse(env, "SIM_WORKERS", int, defaults.sim_workers),
+        auto_simulate=_parse(env, "AUTO_SIMULATE", int, defaults.auto_simulate),
+        replay_max_frames=_parse(env, "REPLAY_MAX_FRAMES", int, defaults.replay_max_frames),
+        viser_enabled=_parse(env, "VISER", _bool, defaults.viser_enabled),
+        viser_port=_parse(env, "VISER_PORT", int, defaults.viser_port),
+        viewer_proxy=_parse(env, "VIEWER_PROXY", _optional_bool, None),
     )

@@ -1,24 +1,50 @@
-"""Executions: read-only listing and detail for now.
-
-The labeling session API (start an execution, candidates ranked by registration cost, simulate,
-commit, mark failure, undo, skip/resample, finish) grows here once the core pieces exist; its
-writes go through ``Execution.version`` (optimistic concurrency: a stale write becomes 409) and,
-when an execution completes, call ``server.jobs.retrain.on_execution_completed``.
+"""Executions: listing and detail, and the labeling session (start, current step, simulate, events,
+replay, commit, failure, undo, skip, resample). The routes are thin: ``server.labeling.service``
+holds the logic; every mutation names its labeler and is one transaction (409 on a concurrent or
+stale change, the database unchanged on any error).
 """
 
 from __future__ import annotations
 
-from typing import Annotated
+import asyncio
+import json
+from collections.abc import AsyncIterator
+from typing import Annotated, Any
 
-from fastapi import APIRouter, HTTPException, Query, status
+from fastapi import APIRouter, Depends, HTTPException, Query, Request, status
+from fastapi.responses import StreamingResponse
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session, defer, joinedload
+from starlette.concurrency import run_in_threadpool
 
 from db.models import Candidate, Execution, ExecutionSource, ExecutionStatus, Labeler, Step
-from server.deps import SessionDep
+from server.deps import LabelerDep, SessionDep
 from server.errors import error_responses
+from server.labeling import service
+from server.labeling.service import LabelingContext, execution_summary
 from server.schemas.common import LimitQuery, OffsetQuery, Page
 from server.schemas.executions import ExecutionPublic, ExecutionSummary, StepSummary
+from server.schemas.labeling import (
+    CommitRequest,
+    CurrentStep,
+    ExecutionCreate,
+    Replay,
+    ResampleRequest,
+    SimulateRequest,
+    SimulateResponse,
+    StepRequest,
+    VersionedBody,
+)
+
+
+def get_labeling(request: Request) -> LabelingContext:
+    try:
+        return request.app.state.labeling
+    except AttributeError:
+        raise RuntimeError("the app has not been started (its lifespan did not run)") from None
+
+
+LabelingDep = Annotated[LabelingContext, Depends(get_labeling)]
 
 router = APIRouter(prefix="/executions", tags=["executions"])
 
@@ -32,25 +58,7 @@ def _step_counts(session: Session, execution_ids: list[int]) -> dict[int, tuple[
     return {execution_id: (n, n_committed) for execution_id, n, n_committed in rows}
 
 
-def _summary(execution: Execution, n_steps: int, n_committed: int) -> dict:
-    return {
-        "id": execution.id,
-        "task": execution.task,
-        "seed": execution.seed,
-        "status": execution.status,
-        "source": execution.source,
-        "step_limit": execution.step_limit,
-        "labeler": execution.labeler.name if execution.labeler is not None else None,
-        "library": execution.library.name if execution.library is not None else None,
-        "n_steps": n_steps,
-        "n_committed": n_committed,
-        "knot_type": execution.knot_type,
-        "failure_cause": execution.failure_cause,
-        "version": execution.version,
-        "created_at": execution.created_at,
-        "updated_at": execution.updated_at,
-        "finished_at": execution.finished_at,
-    }
+_summary = execution_summary
 
 
 @router.get(
@@ -88,6 +96,23 @@ def list_executions(
     counts = _step_counts(session, [e.id for e in executions])
     items = [ExecutionSummary(**_summary(e, *counts.get(e.id, (0, 0)))) for e in executions]
     return Page(items=items, total=total, limit=limit, offset=offset)
+
+
+@router.post(
+    "",
+    summary="Start an execution",
+    description="Creates an execution of `task` from an initial state (see `initial_state_from`), its step 0 "
+    "with the observed cloud and every library segment ranked by cheap registration cost; the top candidates "
+    "start simulating at once (server setting `auto_simulate`).",
+    status_code=status.HTTP_201_CREATED,
+    response_model=ExecutionPublic,
+    responses=error_responses(400, 403, 422),
+)
+def create_execution(
+    body: ExecutionCreate, session: SessionDep, labeler: LabelerDep, labeling: LabelingDep
+) -> ExecutionPublic:
+    execution_id = service.start_execution(session, labeling, body, labeler)
+    return get_execution(execution_id, session)
 
 
 @router.get(
@@ -131,3 +156,178 @@ def get_execution(execution_id: int, session: SessionDep) -> ExecutionPublic:
     ]
     n_committed = sum(1 for item in step_items if item.action is not None)
     return ExecutionPublic(**_summary(execution, len(step_items), n_committed), steps=step_items)
+
+
+def _view(session: Session, labeling: LabelingContext, execution_id: int) -> CurrentStep:
+    session.expire_all()  # a fresh read after the action's commit
+    return CurrentStep(**service.current_view(session, labeling, execution_id))
+
+
+@router.get(
+    "/{execution_id}/current",
+    summary="The current step: state, ranked candidates with their simulation status and outcome",
+    response_model=CurrentStep,
+    responses=error_responses(404, 409),
+)
+def get_current(execution_id: int, session: SessionDep, labeling: LabelingDep) -> CurrentStep:
+    return _view(session, labeling, execution_id)
+
+
+@router.post(
+    "/{execution_id}/steps/{step}/simulate",
+    summary="Simulate the top candidates of the current step (or named ones)",
+    description="Queues the `count` best-ranked candidates (or `segments`) that are not simulated yet; results "
+    "arrive in GET current and in the events stream as each finishes. Simulations are deterministic, so asking "
+    "again never simulates a candidate twice.",
+    response_model=SimulateResponse,
+    responses=error_responses(400, 403, 404, 409, 422),
+)
+def simulate_candidates(
+    execution_id: int, step: int, session: SessionDep, labeler: LabelerDep, labeling: LabelingDep,
+    body: SimulateRequest | None = None,
+) -> SimulateResponse:
+    return SimulateResponse(**service.simulate(session, labeling, execution_id, step, body or SimulateRequest()))
+
+
+@router.get(
+    "/{execution_id}/steps/{step}/candidates/{segment}/replay",
+    summary="A simulated candidate's replay frames (rope nodes, gripper poses and openings)",
+    response_model=Replay,
+    responses=error_responses(404, 409),
+)
+def get_replay(execution_id: int, step: int, segment: str, session: SessionDep) -> Replay:
+    return Replay(**service.replay(session, execution_id, step, segment))
+
+
+@router.post(
+    "/{execution_id}/commit",
+    summary="Commit a simulated candidate of the current step; returns the next current step",
+    response_model=CurrentStep,
+    responses=error_responses(400, 403, 404, 409, 422),
+)
+def commit_candidate(
+    execution_id: int, body: CommitRequest, session: SessionDep, labeler: LabelerDep, labeling: LabelingDep
+) -> CurrentStep:
+    service.commit(session, labeling, execution_id, body, labeler)
+    return _view(session, labeling, execution_id)
+
+
+@router.post(
+    "/{execution_id}/failure",
+    summary="Mark the current state as a failure state (the knot cannot be tied from it); ends the execution",
+    response_model=CurrentStep,
+    responses=error_responses(400, 403, 404, 409, 422),
+)
+def mark_failure(
+    execution_id: int, body: StepRequest, session: SessionDep, labeler: LabelerDep, labeling: LabelingDep
+) -> CurrentStep:
+    service.mark_failure(session, labeling, execution_id, body, labeler)
+    return _view(session, labeling, execution_id)
+
+
+@router.post(
+    "/{execution_id}/undo",
+    summary="Undo the last commit, failure mark or skip (reopens a finished execution)",
+    response_model=CurrentStep,
+    responses=error_responses(400, 403, 404, 409, 422),
+)
+def undo(
+    execution_id: int, session: SessionDep, labeler: LabelerDep, labeling: LabelingDep,
+    body: VersionedBody | None = None,
+) -> CurrentStep:
+    service.undo(session, labeling, execution_id, body or VersionedBody(), labeler)
+    return _view(session, labeling, execution_id)
+
+
+@router.post(
+    "/{execution_id}/skip",
+    summary="Abandon this execution (status abandoned)",
+    response_model=CurrentStep,
+    responses=error_responses(400, 403, 404, 409, 422),
+)
+def skip(
+    execution_id: int, session: SessionDep, labeler: LabelerDep, labeling: LabelingDep,
+    body: VersionedBody | None = None,
+) -> CurrentStep:
+    service.skip(session, labeling, execution_id, body or VersionedBody(), labeler)
+    return _view(session, labeling, execution_id)
+
+
+@router.post(
+    "/{execution_id}/resample",
+    summary="Replace the initial state with a new one (only at step 0, before any commit)",
+    response_model=CurrentStep,
+    responses=error_responses(400, 403, 404, 409, 422),
+)
+def resample(
+    execution_id: int, session: SessionDep, labeler: LabelerDep, labeling: LabelingDep,
+    body: ResampleRequest | None = None,
+) -> CurrentStep:
+    service.resample(session, labeling, execution_id, body or ResampleRequest(), labeler)
+    return _view(session, labeling, execution_id)
+
+
+def _snapshot(labeling: LabelingContext, execution_id: int) -> dict[str, Any]:
+    with labeling.session_factory() as session:
+        view = service.current_view(session, labeling, execution_id)
+    view.pop("state")  # arrays: the page has them from GET current
+    return json.loads(json.dumps(view, default=str))
+
+
+def _sse(event: str, data: dict[str, Any]) -> str:
+    return f"event: {event}\ndata: {json.dumps(data, default=str)}\n\n"
+
+
+@router.get(
+    "/{execution_id}/events",
+    summary="Server-Sent Events: the current step, then each candidate as its simulation status changes",
+    description="Events: `snapshot` (the current step without arrays, first), `candidate` (one candidate, as in "
+    "GET current), `execution` (the execution changed: commit, undo, ...; reload GET current). With "
+    "`stop_when_idle=true` the stream ends once nothing is queued or running.",
+    response_class=StreamingResponse,
+    responses={200: {"content": {"text/event-stream": {}}}, **error_responses(404)},
+)
+async def stream_events(
+    execution_id: int,
+    request: Request,
+    labeling: LabelingDep,
+    stop_when_idle: Annotated[bool, Query(description="End the stream when no simulation is queued or running.")]
+    = False,
+) -> StreamingResponse:
+    # Subscribe before the snapshot, so that nothing happening in between is missed.
+    queue, unsubscribe = labeling.broker.subscribe(execution_id)
+    try:
+        snapshot = await run_in_threadpool(_snapshot, labeling, execution_id)  # 404 before the stream starts
+    except BaseException:
+        unsubscribe()
+        raise
+
+    def idle(view: dict[str, Any]) -> bool:
+        return view["progress"]["queued"] + view["progress"]["running"] == 0
+
+    async def body() -> AsyncIterator[str]:
+        view = snapshot
+        try:
+            yield _sse("snapshot", view)
+            if stop_when_idle and idle(view):
+                return
+            while True:
+                try:
+                    event, data = await asyncio.wait_for(queue.get(), timeout=10.0)
+                except TimeoutError:
+                    if await request.is_disconnected():
+                        return
+                    yield ": keep-alive\n\n"
+                    continue
+                if event == "closed":
+                    return
+                yield _sse(event, data)
+                if stop_when_idle:
+                    view = await run_in_threadpool(_snapshot, labeling, execution_id)
+                    if idle(view):
+                        return
+        finally:
+            unsubscribe()
+
+    return StreamingResponse(body(), media_type="text/event-stream",
+                             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})

@@ -74,3 +74,31 @@ def wait_for_job(
         if time.monotonic() > deadline:
             raise AssertionError(f"job {job_id} did not reach {statuses} in {timeout} s: {job}")
         time.sleep(0.05)
+
+
+@pytest.fixture(scope="session")
+def tiny_library(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The four-segment overhand library of tests/server/tiny_library.py (built once per session, ~25 s)."""
+    from tests.server.tiny_library import build_tiny_library
+
+    return build_tiny_library(tmp_path_factory.mktemp("library") / "overhand_library.h5")
+
+
+def labeling_settings(library: Path, **overrides: Any) -> dict[str, Any]:
+    """Settings for an app labelling against ``library``: simulations only on request, viser on any port."""
+    return {"library_paths": (("overhand", str(library)),), "auto_simulate": 0, "viser_port": 0, **overrides}
+
+
+def wait_for_candidates(
+    client: TestClient, execution_id: int, segments: set[str], *, timeout: float = 120.0
+) -> dict[str, Any]:
+    """Poll GET current until the named candidates are done or error; returns the current step."""
+    deadline = time.monotonic() + timeout
+    while True:
+        current = client.get(f"/api/executions/{execution_id}/current").json()
+        by_name = {c["segment"]: c for c in current["candidates"]}
+        if all(by_name[s]["status"] in ("done", "error") for s in segments):
+            return current
+        if time.monotonic() > deadline:
+            raise AssertionError(f"candidates {segments} not simulated in {timeout} s: {current['progress']}")
+        time.sleep(0.1)

@@ -1,0 +1,121 @@
+"""Labeling latency in the browser: from pressing "start" on the labeling page to the first
+candidate playable (simulated, its replay loaded and playing), and to all 10 candidates simulated.
+Target on the development machine: <= 2 s and <= 6 s.
+
+    python benchmarks/label_latency.py                 # a 12-segment library made from the scripted overhand
+    python benchmarks/label_latency.py --library core/data/overhand_library.h5 --runs 3
+
+The server is a real uvicorn process (temporary SQLite file), the browser Debian's headless chromium.
+Each run starts a new execution from the library's start state; the first run is reported
+separately (cold: process pool and registration kernels warming up).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from core.demos import DemoLibrary, read_library, segment_name, write_library  # noqa: E402
+from tests.e2e.conftest import CHROMIUM, CHROMIUM_ARGS, LiveServer, labeling_env  # noqa: E402
+
+
+def benchmark_library(path: Path, *, n_demos: int = 3) -> Path:
+    """The tiny scripted overhand library (4 segments) repeated ``n_demos`` times with the start
+    clouds moved a few millimetres, so that every step has at least 10 distinct candidates."""
+    from tests.core.tiny_library import build_tiny_library
+
+    tiny = build_tiny_library(path.with_name("tiny.h5"))
+    segments = []
+    for demo in range(n_demos):
+        for seg in tiny.segments:
+            shift = np.array([0.004 * demo, -0.003 * demo, 0.0])
+            segments.append(dataclasses.replace(seg, name=segment_name("demo", demo, seg.step), demo=demo,
+                                                cloud_n3=(seg.cloud_n3 + shift).astype(seg.cloud_n3.dtype)))
+    write_library(DemoLibrary(task="overhand", segments=segments), path)
+    return path
+
+
+def measure(page, url: str, n_candidates: int, timeout_s: float) -> tuple[float, float]:
+    page.goto(f"{url}/label")
+    page.wait_for_selector("body[data-ready='1']")
+    page.select_option("#task", "overhand")
+    page.select_option("#start-from", "library_start")
+    page.evaluate("document.activeElement.blur()")
+    t0 = time.perf_counter()
+    page.keyboard.press("n")
+    # Playable: a simulated candidate is selected and its replay has frames on the timeline.
+    page.wait_for_function(
+        "() => document.querySelector('#candidates li[aria-selected=true][data-status=done]')"
+        " && document.querySelector('#scrub').max > 0",
+        timeout=timeout_s * 1000,
+    )
+    t_first = time.perf_counter() - t0
+    page.wait_for_function(
+        f"() => Number(document.body.dataset.candidatesDone || 0) >= {n_candidates}", timeout=timeout_s * 1000
+    )
+    t_all = time.perf_counter() - t0
+    return t_first, t_all
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--library", type=Path, help="an overhand library (default: built, 12 segments)")
+    parser.add_argument("--runs", type=int, default=3)
+    parser.add_argument("--candidates", type=int, default=10)
+    parser.add_argument("--sim-workers", type=int, default=2)
+    parser.add_argument("--timeout", type=float, default=120.0)
+    args = parser.parse_args()
+
+    from playwright.sync_api import sync_playwright
+
+    with tempfile.TemporaryDirectory(prefix="knotlab-latency-") as tmp_name:
+        tmp = Path(tmp_name)
+        library = args.library or benchmark_library(tmp / "overhand_bench.h5")
+        n_segments = len(read_library(library))
+        n_candidates = min(args.candidates, n_segments)
+        server = LiveServer(
+            f"sqlite:///{tmp / 'latency.db'}",
+            tmp / "server.log",
+            env={
+                **labeling_env(library),
+                "KNOTLAB_SIM_WORKERS": str(args.sim_workers),
+                "KNOTLAB_AUTO_SIMULATE": str(n_candidates),
+            },
+        )
+        server.start(timeout=180)
+        try:
+            httpx.post(f"{server.url}/api/labelers", json={"name": "bench"}, timeout=10)
+            with sync_playwright() as playwright:
+                browser = playwright.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+                context = browser.new_context(viewport={"width": 1400, "height": 900})
+                context.add_init_script("localStorage.setItem('knotlab.labeler', 'bench');")
+                page = context.new_page()
+                results = [measure(page, server.url, n_candidates, args.timeout) for _ in range(args.runs)]
+                browser.close()
+        finally:
+            server.stop()
+    print(f"library: {library.name if args.library else 'scripted overhand x3'} ({n_segments} segments), "
+          f"{args.sim_workers} simulation workers, {n_candidates} candidates simulated per step")
+    for i, (first, every) in enumerate(results):
+        print(f"run {i + 1}{' (cold)' if i == 0 else ''}: first candidate playable {first:.2f} s, "
+              f"all {n_candidates} simulated {every:.2f} s")
+    warm = results[1:] or results
+    print(f"warm median: first playable {statistics.median(r[0] for r in warm):.2f} s (target <= 2 s), "
+          f"all {n_candidates} {statistics.median(r[1] for r in warm):.2f} s (target <= 6 s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,555 @@
+"""``knotlab label | train | eval | tune | report``: labels, MMQE models and benchmark evaluations as files.
+
+Defaults put everything under ``runs/<task>/``: ``labels.h5`` (oracle labels, the app's export
+layout), ``models/<feature set>_C<C>_D<D>.json`` (``QModel``), ``eval/*.json`` (per-episode
+results), ``tune_*.json``; ``knotlab report`` writes ``report/README.md`` and PNG plots.
+Tuning reads only the holdout split; the report evaluates only on the evaluation split and prints
+only numbers it measured (missing cells say "not run").
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+from cli.main import CliError
+
+PAPER = {  # Table I and II of the paper, for side-by-side reference only
+    "overhand": {"nn": 70, "reactive": 82, "reactive_ee": 80, "lookahead_w2_d5": 87, "lookahead_w3_d3": 88,
+                 "n40": 77.0, "n80": 79.3},
+    "figure_eight": {"nn": 54, "reactive": 59, "reactive_ee": 63, "lookahead_w2_d5": 61, "lookahead_w3_d3": 76,
+                     "n40": 53.3, "n80": 57.3},
+}
+# Table I rows: name -> (policy kind, feature set, width, depth, D of the paper's tuned values).
+TABLE1 = {
+    "nn": ("nn", None, 0, 0, None),
+    "reactive": ("reactive", "bias_cost", 0, 0, 1.0),
+    "reactive_ee": ("reactive", "bias_cost_ee", 0, 0, 1.0),
+    "lookahead_w2_d5": ("lookahead", "bias_cost_landmarks", 2, 5, 100.0),
+    "lookahead_w3_d3": ("lookahead", "bias_cost_landmarks", 3, 3, 100.0),
+}
+
+
+def _tqdm(total: int, desc: str, unit: str) -> Any:
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit=unit, dynamic_ncols=True)
+
+
+def _task(name: str) -> Any:
+    from core.tasks import get_task
+
+    try:
+        return get_task(name)
+    except ValueError as error:
+        raise CliError(str(error)) from None
+
+
+def _library_path(args: argparse.Namespace) -> str:
+    if getattr(args, "library", None):
+        path = Path(args.library)
+        if not path.is_file():
+            raise CliError(f"no library file at {path}")
+        return str(path)
+    from core.datasets import data_path
+
+    try:
+        return str(data_path(_task(args.task).library_file))
+    except FileNotFoundError as error:
+        raise CliError(f"{error} (build it with the library builder or pass --library)") from None
+
+
+def _run_dir(args: argparse.Namespace) -> Path:
+    return Path(getattr(args, "runs_dir", None) or "runs") / args.task
+
+
+def _labels_path(args: argparse.Namespace) -> Path:
+    return Path(args.labels) if getattr(args, "labels", None) else _run_dir(args) / "labels.h5"
+
+
+def _fmt(x: float) -> str:
+    return f"{x:g}"
+
+
+def model_file_name(feature_set: str, C: float, D: float, subset: str = "") -> str:
+    return f"{feature_set}_C{_fmt(C)}_D{_fmt(D)}{subset}.json"
+
+
+def _workers(args: argparse.Namespace) -> int:
+    return int(args.workers) if getattr(args, "workers", None) else (os.cpu_count() or 1)
+
+
+# ----------------------------------------------------------------------------------------------
+# label
+
+
+def run_label(args: argparse.Namespace) -> int:
+    if not args.auto:
+        raise CliError("only automatic labelling is available here (--auto); people label in `knotlab serve`")
+    if args.n < 1:
+        raise CliError("--n must be >= 1")
+    from core.evaluate import EpisodeConfig
+    from core.labels import LabelSet, merge_label_sets, read_labels, write_labels
+    from core.oracle import LABEL_SEED, OracleParams, label_many
+
+    task = _task(args.task)
+    library = _library_path(args)
+    out = Path(args.out) if args.out else _labels_path(args)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    params = OracleParams(n_candidates=args.n_candidates, max_simulations=args.max_simulations)
+    bar = _tqdm(args.n, f"oracle {task.name}", "execution")
+    found = sims = 0
+
+    def done(result: Any) -> None:
+        nonlocal found, sims
+        found += int(result.found)
+        sims += result.n_simulations
+        bar.update(1)
+        bar.set_postfix(found=found, sims=sims)
+
+    t0 = time.perf_counter()
+    try:
+        results = label_many(library, EpisodeConfig.for_task(task.name), n=args.n,
+                             seed=LABEL_SEED if args.seed is None else args.seed, params=params,
+                             n_workers=_workers(args), on_result=done)
+    finally:
+        bar.close()
+    wall = time.perf_counter() - t0
+    new = LabelSet(tuple(r.run for r in results if r.found), tuple(f for r in results if not r.found
+                                                                   for f in r.run.failure_states), task.name)
+    if args.append and out.exists():
+        new = merge_label_sets([read_labels(out), new])
+    write_labels(new, out)
+    n_steps = sum(len(r.run.steps) for r in results if r.found)
+    print(f"wrote {out}: {found}/{args.n} executions reached the knot ({n_steps} labelled steps, "
+          f"{len(new.all_failures)} failure states in file); {sims} simulations in {wall:.0f} s "
+          f"({sims / max(wall, 1e-9):.2f} sim/s, {wall / args.n:.1f} s per execution, {_workers(args)} workers)")
+    return 0
+
+
+# ----------------------------------------------------------------------------------------------
+# train
+
+
+def _train(task: str, library_path: str, labels_path: Path, feature_set: str, C: float, D: float, out: Path, *,
+           subset: list[int] | None = None, quiet: bool = False) -> Path:
+    from core.demos import read_library
+    from core.labels import read_labels
+    from core.training import TrainConfig, train_model
+
+    if not labels_path.is_file():
+        raise CliError(f"no labels at {labels_path} (run `knotlab label --auto --task {task} --n N` first)")
+    labels = read_labels(labels_path).for_task(task)
+    if subset is not None:
+        labels = labels.subset(subset)
+    if not labels.runs:
+        raise CliError(f"{labels_path} holds no labelled {task} executions")
+    library = read_library(library_path)
+    try:
+        config = TrainConfig(feature_set=feature_set, C=C, D=D)
+    except ValueError as error:
+        raise CliError(str(error)) from None
+    bar = None if quiet else _tqdm(labels.n_steps + len(labels.all_failures), f"features {feature_set}", "state")
+    last = [0]
+
+    def progress(done: int, total: int) -> None:
+        if bar is not None:
+            bar.update(done - last[0])
+            last[0] = done
+
+    t0 = time.perf_counter()
+    try:
+        model = train_model(library, labels, config, task=task, progress=progress,
+                            provenance={"labels": str(labels_path), "library": library_path,
+                                        "subset": subset})
+    finally:
+        if bar is not None:
+            bar.close()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    model.save(out)
+    fit = model.provenance["fit"]
+    if not quiet:
+        print(f"wrote {out}: {feature_set}, C={C:g}, D={D:g}, {len(labels.runs)} executions, {labels.n_steps} "
+              f"states, {len(labels.all_failures)} failure states; {fit['status']}, objective {fit['objective']:.4g}, "
+              f"{time.perf_counter() - t0:.1f} s")
+    return out
+
+
+def run_train(args: argparse.Namespace) -> int:
+    task = _task(args.task).name
+    subset = None
+    suffix = ""
+    if args.subset_size is not None:
+        from core.labels import read_labels
+        from core.training import subsets
+
+        n_runs = len(read_labels(_labels_path(args)).for_task(task).runs)
+        subset = subsets(n_runs, args.subset_size, n_subsets=args.subset_index + 1, seed=args.subset_seed)[
+            args.subset_index]
+        suffix = f"_n{args.subset_size}_s{args.subset_seed}_{args.subset_index}"
+    out = Path(args.out) if args.out else _run_dir(args) / "models" / model_file_name(args.features, args.C, args.D,
+                                                                                       suffix)
+    _train(task, _library_path(args), _labels_path(args), args.features, args.C, args.D, out, subset=subset)
+    return 0
+
+
+# ----------------------------------------------------------------------------------------------
+# eval
+
+
+def resolve_states(task: str, which: str, n: int | None, library_path: str) -> tuple[list[Any], list[int], str]:
+    """States, their indices in the set, and a name: ``eval`` / ``holdout`` (shipped) or ``seed:S``."""
+    from core.tasks import build_state_set, load_states
+
+    if which.startswith("seed:"):
+        try:
+            seed = int(which.split(":", 1)[1])
+        except ValueError:
+            raise CliError(f"--states seed:S needs an integer seed, got {which!r}") from None
+        from core.demos import read_library
+
+        count = n or 10
+        states = build_state_set(task, seed, count, library=read_library(library_path), name=which, progress=True)
+        return list(states.states), list(range(count)), which
+    if which not in ("eval", "holdout"):
+        raise CliError(f"--states must be eval, holdout or seed:S, got {which!r}")
+    try:
+        state_set = load_states(task, which)
+    except FileNotFoundError as error:
+        raise CliError(str(error)) from None
+    count = len(state_set) if n is None else min(n, len(state_set))
+    return list(state_set.states[:count]), list(range(count)), which
+
+
+def _evaluate(task: str, kind: str, library_path: str, model_path: str | None, states: list[Any],
+              indices: list[int], states_name: str, out: Path, *, width: int, depth: int, workers: int) -> Any:
+    from core.evaluate import (
+        EpisodeConfig,
+        LocalProcessExecutor,
+        PolicySpec,
+        SerialExecutor,
+        evaluate,
+        write_result,
+    )
+
+    model_json = None
+    if kind != "nn":
+        if model_path is None:
+            raise CliError(f"policy {kind} needs --model")
+        if not Path(model_path).is_file():
+            raise CliError(f"no model file at {model_path}")
+        model_json = Path(model_path).read_text(encoding="utf-8")
+    spec = PolicySpec(kind, library_path, model_json, width=width, depth=depth)  # type: ignore[arg-type]
+    executor = SerialExecutor() if workers <= 1 else LocalProcessExecutor(workers)
+    bar = _tqdm(len(states), f"{spec.label} {task} {states_name}", "episode")
+    wins = [0]
+
+    def progress(result: Any) -> None:
+        wins[0] += int(result.success)
+        bar.update(1)
+        bar.set_postfix(success=f"{wins[0]}/{bar.n}")
+
+    try:
+        result = evaluate(spec, states, config=EpisodeConfig.for_task(task), executor=executor, progress=progress,
+                          indices=indices, states_name=states_name, model_path=model_path)
+    finally:
+        bar.close()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    write_result(result, out)
+    print(f"{spec.label} on {task} {states_name} ({len(states)} episodes): {result.summary}; "
+          f"failures {result.failure_counts()}; {result.wall_seconds:.0f} s wall -> {out}")
+    return result
+
+
+def run_eval(args: argparse.Namespace) -> int:
+    task = _task(args.task).name
+    library = _library_path(args)
+    states, indices, name = resolve_states(task, args.states, args.n, library)
+    _evaluate(task, args.policy, library, args.model, states, indices, name, Path(args.json),
+              width=args.width, depth=args.depth, workers=_workers(args))
+    return 0
+
+
+# ----------------------------------------------------------------------------------------------
+# tune
+
+
+def _grid(text: str) -> list[float]:
+    try:
+        return [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise CliError(f"bad grid {text!r}: comma-separated numbers expected") from None
+
+
+def run_tune(args: argparse.Namespace) -> int:
+    task = _task(args.task).name
+    library = _library_path(args)
+    states, indices, _ = resolve_states(task, "holdout", args.n, library)  # never the evaluation split
+    rows = []
+    for C in _grid(args.C_grid):
+        for D in _grid(args.D_grid):
+            model = _run_dir(args) / "models" / model_file_name(args.features, C, D)
+            if not model.exists():
+                _train(task, library, _labels_path(args), args.features, C, D, model, quiet=True)
+            label = args.policy if args.policy != "lookahead" else f"lookahead_w{args.width}_d{args.depth}"
+            out = _run_dir(args) / "tune" / f"{label}_{model.stem}_holdout{len(states)}.json"
+            result = _evaluate(task, args.policy, library, str(model), states, indices, "holdout", out,
+                               width=args.width, depth=args.depth, workers=_workers(args))
+            rows.append({"C": C, "D": D, "model": str(model), "result": str(out), **result.summary.to_dict()})
+    best = max(rows, key=lambda r: (r["rate"], -abs(r["C"] - 100), -r["D"]))  # ties: near paper's C, smaller D
+    label = args.policy if args.policy != "lookahead" else f"lookahead_w{args.width}_d{args.depth}"
+    out = Path(args.out) if args.out else _run_dir(args) / f"tune_{label}_{args.features}.json"
+    out.write_text(json.dumps({"task": task, "policy": args.policy, "features": args.features, "width": args.width,
+                               "depth": args.depth, "states": "holdout", "n": len(states), "grid": rows,
+                               "best": best}, indent=1) + "\n")
+    for r in rows:
+        print(f"C={r['C']:g} D={r['D']:g}: {100 * r['rate']:.1f}% [{100 * r['low']:.1f}, {100 * r['high']:.1f}]")
+    print(f"best on holdout: C={best['C']:g}, D={best['D']:g} -> {out}")
+    return 0
+
+
+# ----------------------------------------------------------------------------------------------
+# report
+
+
+def _tuned(run_dir: Path, row: str, feature_set: str) -> tuple[float, float, bool]:
+    """(C, D, tuned?) for a Table I row: from a tune file if present, else the paper's values."""
+    kind, _, width, depth, paper_d = TABLE1[row]
+    label = kind if kind != "lookahead" else f"lookahead_w{width}_d{depth}"
+    path = run_dir / f"tune_{label}_{feature_set}.json"
+    if path.is_file():
+        best = json.loads(path.read_text())["best"]
+        return float(best["C"]), float(best["D"]), True
+    return 100.0, float(paper_d or 1.0), False
+
+
+def run_report(args: argparse.Namespace) -> int:
+    from core.labels import read_labels
+    from core.training import subsets
+
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tasks = args.task or ["overhand", "figure_eight"]
+    table1: dict[str, dict[str, Any]] = {}
+    table2: dict[str, dict[str, list[Any]]] = {}
+    notes: list[str] = []
+    for task_name in tasks:
+        ns = argparse.Namespace(**{**vars(args), "task": task_name})
+        task = _task(task_name).name
+        run_dir = _run_dir(ns)
+        library = _library_path(ns)
+        labels_path = _labels_path(ns)
+        if not labels_path.is_file():
+            raise CliError(f"no labels at {labels_path}: run `knotlab label --auto --task {task} --n 130` first")
+        states, indices, _ = resolve_states(task, "eval", args.n, library)
+        n = len(states)
+        table1[task] = {}
+        for row, (kind, fs, width, depth, _d) in TABLE1.items():
+            if row not in args.rows:
+                continue
+            model = None
+            if kind != "nn":
+                assert fs is not None
+                C, D, tuned = _tuned(run_dir, row, fs)
+                if not tuned:
+                    notes.append(f"{task} {row}: C={C:g}, D={D:g} are the paper's values (no tune file)")
+                model_path = run_dir / "models" / model_file_name(fs, C, D)
+                if not model_path.exists():
+                    _train(task, library, labels_path, fs, C, D, model_path)
+                model = str(model_path)
+            out = run_dir / "eval" / f"{row}_eval{n}.json"
+            if not out.exists():
+                _evaluate(task, kind, library, model, states, indices, "eval", out, width=width, depth=depth,
+                          workers=_workers(ns))
+            table1[task][row] = json.loads(out.read_text())
+        if args.table2:
+            n_runs = len(read_labels(labels_path).for_task(task).runs)
+            table2[task] = {}
+            C, D, _ = _tuned(run_dir, "reactive", "bias_cost")
+            for size in (40, 80):
+                if size >= n_runs:
+                    notes.append(f"{task}: only {n_runs} labelled executions, Table II size {size} skipped")
+                    continue
+                cells = []
+                for i, subset in enumerate(subsets(n_runs, size, n_subsets=3, seed=args.subset_seed)):
+                    model_path = run_dir / "models" / model_file_name("bias_cost", C, D,
+                                                                      f"_n{size}_s{args.subset_seed}_{i}")
+                    if not model_path.exists():
+                        _train(task, library, labels_path, "bias_cost", C, D, model_path, subset=subset)
+                    out = run_dir / "eval" / f"reactive_n{size}_s{args.subset_seed}_{i}_eval{n}.json"
+                    if not out.exists():
+                        _evaluate(task, "reactive", library, str(model_path), states, indices, "eval", out,
+                                  width=0, depth=0, workers=_workers(ns))
+                    cells.append(json.loads(out.read_text()))
+                table2[task][str(size)] = cells
+            if "reactive" in table1[task]:
+                table2[task]["all"] = [table1[task]["reactive"]]
+    md = render_report(tasks, table1, table2, notes)
+    (out_dir / "README.md").write_text(md, encoding="utf-8")
+    _plots(out_dir, tasks, table1, table2)
+    print(f"wrote {out_dir / 'README.md'} and plots")
+    return 0
+
+
+def _cell(d: dict[str, Any] | None) -> str:
+    if d is None:
+        return "not run"
+    s = d["summary"]
+    return f"{100 * s['rate']:.0f}% [{100 * s['low']:.0f}, {100 * s['high']:.0f}] (n={s['n']})"
+
+
+def render_report(tasks: list[str], table1: dict[str, dict[str, Any]], table2: dict[str, dict[str, list[Any]]],
+                  notes: list[str]) -> str:
+    lines = ["# knotlab reproduction of Tables I and II", "",
+             "Success rate on the evaluation split with 95% Wilson intervals; the paper's numbers are given "
+             "for reference (their library and simulator, not ours). Cells say \"not run\" when nothing was "
+             "measured.", "", "## Table I", "",
+             "| Policy | " + " | ".join(f"{t} (ours) | {t} (paper)" for t in tasks) + " |",
+             "|---|" + "---|---|" * len(tasks)]
+    names = {"nn": "Nearest neighbour", "reactive": "Reactive", "reactive_ee": "Reactive, with EE feature",
+             "lookahead_w2_d5": "Lookahead (width 2, depth 5)", "lookahead_w3_d3": "Lookahead (width 3, depth 3)"}
+    for row, label in names.items():
+        cells = []
+        for t in tasks:
+            cells.append(_cell(table1.get(t, {}).get(row)))
+            cells.append(f"{PAPER[t][row]}%")
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    lines += ["", "## Table II (reactive, bias + cost; mean over 3 random subsets)", "",
+              "| # training executions | " + " | ".join(f"{t} (ours) | {t} (paper)" for t in tasks) + " |",
+              "|---|" + "---|---|" * len(tasks)]
+    for size in ("40", "80", "all"):
+        cells = []
+        for t in tasks:
+            runs = table2.get(t, {}).get(size)
+            if runs:
+                rates = [r["summary"]["rate"] for r in runs]
+                cells.append(f"{100 * sum(rates) / len(rates):.1f}% ({', '.join(f'{100 * x:.0f}' for x in rates)})")
+            else:
+                cells.append("not run")
+            cells.append(f"{PAPER[t]['n' + size]}%" if size != "all" else f"{PAPER[t]['reactive']}%")
+        lines.append(f"| {size} | " + " | ".join(cells) + " |")
+    lines += ["", "## Failure causes", ""]
+    for t in tasks:
+        for row, d in table1.get(t, {}).items():
+            lines.append(f"- {t} {row}: {d['failure_counts']}, mean {d['mean_episode_seconds']:.1f} s per episode")
+    if notes:
+        lines += ["", "## Notes", "", *[f"- {n}" for n in notes]]
+    return "\n".join(lines) + "\n"
+
+
+def _plots(out_dir: Path, tasks: list[str], table1: dict[str, dict[str, Any]],
+           table2: dict[str, dict[str, list[Any]]]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(tasks), figsize=(6 * len(tasks), 4), squeeze=False)
+    for ax, t in zip(axes[0], tasks, strict=True):
+        rows = list(table1.get(t, {}))
+        rates = [100 * table1[t][r]["summary"]["rate"] for r in rows]
+        err = [[100 * (table1[t][r]["summary"]["rate"] - table1[t][r]["summary"]["low"]) for r in rows],
+               [100 * (table1[t][r]["summary"]["high"] - table1[t][r]["summary"]["rate"]) for r in rows]]
+        ax.bar(range(len(rows)), rates, yerr=err, capsize=4)
+        ax.set_xticks(range(len(rows)), rows, rotation=30, ha="right")
+        ax.set_ylim(0, 100)
+        ax.set_ylabel("success rate (%)")
+        ax.set_title(f"Table I, {t}")
+    fig.tight_layout()
+    fig.savefig(out_dir / "table1.png", dpi=120)
+    plt.close(fig)
+    fig, axes = plt.subplots(1, len(tasks), figsize=(6 * len(tasks), 4), squeeze=False)
+    for ax, t in zip(axes[0], tasks, strict=True):
+        xs, ys = [], []
+        for size, runs in table2.get(t, {}).items():
+            if not runs:
+                continue
+            x = 130 if size == "all" else int(size)
+            for r in runs:
+                xs.append(x)
+                ys.append(100 * r["summary"]["rate"])
+        ax.plot(xs, ys, "o")
+        ax.set_xlabel("training executions")
+        ax.set_ylabel("success rate (%)")
+        ax.set_ylim(0, 100)
+        ax.set_title(f"Table II, {t}")
+    fig.tight_layout()
+    fig.savefig(out_dir / "table2.png", dpi=120)
+    plt.close(fig)
+
+
+# ----------------------------------------------------------------------------------------------
+# argparse
+
+
+def _common(p: argparse.ArgumentParser, *, task_required: bool = True) -> None:
+    p.add_argument("--task", required=task_required, help="overhand or figure_eight")
+    p.add_argument("--library", help="library HDF5 (default: the shipped one of the task)")
+    p.add_argument("--runs-dir", default="runs", help="where labels, models and results go (default: runs)")
+    p.add_argument("--workers", type=int, help="processes (default: all cores)")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("label", help="label executions automatically with the oracle")
+    _common(p)
+    p.add_argument("--auto", action="store_true", help="use the simulator-search oracle (required)")
+    p.add_argument("--n", type=int, required=True, help="executions to label")
+    p.add_argument("--seed", type=int, help="seed of the perturbed starts (default 3000)")
+    p.add_argument("--out", help="labels HDF5 (default runs/<task>/labels.h5)")
+    p.add_argument("--append", action="store_true", help="add to an existing labels file")
+    p.add_argument("--n-candidates", type=int, default=8)
+    p.add_argument("--max-simulations", type=int, default=30)
+    p.set_defaults(func=run_label)
+
+    p = subparsers.add_parser("train", help="fit an MMQE Q-function on labels")
+    _common(p)
+    p.add_argument("--features", default="bias_cost", help="bias_cost, bias_cost_ee, bias_cost_landmarks, all")
+    p.add_argument("--C", type=float, default=100.0)
+    p.add_argument("--D", type=float, default=1.0)
+    p.add_argument("--labels", help="labels HDF5 (default runs/<task>/labels.h5)")
+    p.add_argument("--out", help="model JSON (default runs/<task>/models/<features>_C<C>_D<D>.json)")
+    p.add_argument("--subset-size", type=int, help="train on a random subset of this many executions")
+    p.add_argument("--subset-seed", type=int, default=0)
+    p.add_argument("--subset-index", type=int, default=0)
+    p.set_defaults(func=run_train)
+
+    p = subparsers.add_parser("eval", help="run a policy on a benchmark split")
+    _common(p)
+    p.add_argument("--policy", choices=["nn", "reactive", "lookahead"], required=True)
+    p.add_argument("--model", help="model JSON (reactive, lookahead)")
+    p.add_argument("--width", type=int, default=3)
+    p.add_argument("--depth", type=int, default=3)
+    p.add_argument("--states", default="eval", help="eval, holdout or seed:S")
+    p.add_argument("--n", type=int, help="first N states only")
+    p.add_argument("--json", required=True, help="where to write the per-episode results")
+    p.set_defaults(func=run_eval)
+
+    p = subparsers.add_parser("tune", help="choose C and D on the holdout split")
+    _common(p)
+    p.add_argument("--policy", choices=["reactive", "lookahead"], default="reactive")
+    p.add_argument("--features", default="bias_cost")
+    p.add_argument("--width", type=int, default=3)
+    p.add_argument("--depth", type=int, default=3)
+    p.add_argument("--C-grid", default="1,10,100,1000")
+    p.add_argument("--D-grid", default="1,10,100")
+    p.add_argument("--labels")
+    p.add_argument("--n", type=int, help="first N holdout states only")
+    p.add_argument("--out")
+    p.set_defaults(func=run_tune)
+
+    p = subparsers.add_parser("report", help="reproduce Tables I and II (Markdown + PNG)")
+    p.add_argument("--task", action="append", help="task(s) (default both)")
+    p.add_argument("--library", help="library HDF5 (only with one --task)")
+    p.add_argument("--runs-dir", default="runs")
+    p.add_argument("--workers", type=int)
+    p.add_argument("--labels", help="labels HDF5 (only with one --task)")
+    p.add_argument("--n", type=int, help="first N evaluation states only (default all 100)")
+    p.add_argument("--rows", nargs="+", default=list(TABLE1), choices=list(TABLE1))
+    p.add_argument("--no-table2", dest="table2", action="store_false")
+    p.add_argument("--subset-seed", type=int, default=0)
+    p.add_argument("--out", default="report")
+    p.set_defaults(func=run_report)

@@ -1,0 +1,215 @@
+"""Deterministic generation of a task's demonstration library from a seed.
+
+1. *Demonstrations*: attempt a = 0, 1, ... draws a start state (``core.teacher.starts``) and the
+   teacher's parameters from ``np.random.default_rng(attempt_seed(seed, a))`` and runs the script;
+   the first ``n_demos`` successful attempts (in attempt order) become ``demo{K}-seg{NN}``, one
+   segment per step. Attempts run in parallel (spawn processes) in chunks; results are used in
+   attempt order, never in completion order, so the library does not depend on the worker count.
+2. *Recoveries* (tasks with ``n_recoveries > 0``): attempt r (generator ``recovery_seed(seed, r)``)
+   picks a demonstration segment of a step that may fail, perturbs its start state by the benchmark
+   protocol and transfers the segment onto it with ``core.mdp.Transition`` (exact registration).
+   If the transfer did not reach the condition the next step needs (``KnotScript.check``) but left
+   the rope on the table, the teacher re-plans that step from the failed state and finishes the
+   knot; if it ties it, every segment of that continuation becomes ``recovery{K}-seg{NN}`` (NN =
+   the step). The first ``n_recoveries`` such recoveries are kept.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import multiprocessing as mp
+from collections.abc import Callable, Iterator
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from core.demos import DemoLibrary, Segment, segment_name
+from core.mdp import MDPParams, Transition
+from core.sim.state import RopeState
+from core.tasks import git_revision, perturb
+from core.teacher import get_script
+from core.teacher.base import ScriptRun, StepRecord, params_dict, run_script
+from core.teacher.starts import DEFAULT_STARTS, StartParams, start_state
+
+GENERATOR_VERSION = 1
+
+
+@dataclass(frozen=True)
+class LibrarySpec:
+    """How a task's library is built (recorded in the file's ``generator`` attribute)."""
+
+    task: str
+    n_demos: int
+    n_recoveries: int = 0
+    recovery_steps: tuple[int, ...] = (0, 1)  # steps whose transfers are tried for failures
+    max_attempts: int = 400
+    max_recovery_attempts: int = 300
+    starts: StartParams = field(default_factory=lambda: DEFAULT_STARTS)
+
+
+# overhand: 41 demonstrations x 3 steps + recoveries ~ the paper's 148; figure-eight: 22 x 4 = 88.
+LIBRARY_SPECS: dict[str, LibrarySpec] = {
+    "overhand": LibrarySpec("overhand", n_demos=41, n_recoveries=10),
+    "figure_eight": LibrarySpec("figure_eight", n_demos=22),
+}
+
+
+def attempt_seed(seed: int, attempt: int) -> int:
+    return int(np.random.SeedSequence([seed, attempt]).generate_state(1)[0])
+
+
+def recovery_seed(seed: int, attempt: int) -> int:
+    return int(np.random.SeedSequence([seed, 1 << 20, attempt]).generate_state(1)[0])
+
+
+# ----------------------------------------------------------------------------------------------
+# One attempt (runs in a worker process)
+
+
+def run_demo_attempt(task: str, demo_seed: int, *, starts: StartParams = DEFAULT_STARTS,
+                     world: Any = None) -> tuple[ScriptRun, dict[str, Any]]:
+    """Regenerate one demonstration attempt from its seed: (run, teacher parameters)."""
+    from core.sim.world import RopeWorld
+
+    script = get_script(task)
+    own = world is None
+    w = RopeWorld(script.rope) if own else world
+    try:
+        rng = np.random.default_rng(demo_seed)
+        start = start_state(script.rope, rng, w, params=starts)
+        params = script.sample_params(rng)
+        return run_script(script, params, start, w), params_dict(params)
+    finally:
+        if own:
+            w.close()
+
+
+def _demo_job(job: tuple[str, int, StartParams]) -> tuple[int, bool, str | None, list[StepRecord], dict[str, Any]]:
+    task, demo_seed, starts = job
+    run, params = run_demo_attempt(task, demo_seed, starts=starts)
+    return demo_seed, run.success, run.error, _light(run.records) if run.success else [], params
+
+
+def _light(records: list[StepRecord]) -> list[StepRecord]:
+    """Records without the execution recordings (not needed, costly to send between processes)."""
+    return [dataclasses.replace(r, outcome=dataclasses.replace(r.outcome, execution=None)) for r in records]
+
+
+def _pick(rec_seed: int, n_candidates: int) -> tuple[np.random.Generator, int]:
+    """The recovery attempt's generator, after drawing which candidate segment it transfers."""
+    rng = np.random.default_rng(rec_seed)
+    return rng, int(rng.integers(n_candidates))
+
+
+def _recovery_job(job: tuple[str, int, int, Segment]) -> tuple[int, str, list[StepRecord] | None, str]:
+    """(seed, source segment, continuation records or None, note)."""
+    from core.sim.world import RopeWorld
+
+    task, rec_seed, n_candidates, seg = job
+    script = get_script(task)
+    rng, _ = _pick(rec_seed, n_candidates)
+    mdp = MDPParams(rope=script.rope)
+    with RopeWorld(script.rope) as world, Transition(mdp) as transition:
+        start = RopeState.from_array(seg.rope_state_l13, link_length=script.rope.link_length)
+        state = perturb(start, rng, world)
+        out = transition(state, seg)
+        if out.failure is not None and out.failure != "misgrasp":
+            return rec_seed, seg.name, None, f"transfer {out.failure}"
+        if script.check(seg.step, out.next_state.nodes()):
+            return rec_seed, seg.name, None, "transfer fine"
+        params = script.sample_params(rng)
+        run = run_script(script, params, out.next_state, world, mdp=mdp, first_step=seg.step)
+        if not run.success:
+            return rec_seed, seg.name, None, f"teacher {run.error}"
+        return rec_seed, seg.name, _light(run.records), "recovered"
+
+
+def _parallel(fn: Callable[[Any], Any], jobs: list[Any], workers: int) -> Iterator[Any]:
+    """Results of ``fn`` over ``jobs`` in job order (spawned workers: numba/OpenMP dislike fork)."""
+    if workers <= 1:
+        yield from map(fn, jobs)
+        return
+    with mp.get_context("spawn").Pool(workers) as pool:
+        yield from pool.imap(fn, jobs)
+
+
+# ----------------------------------------------------------------------------------------------
+# The library
+
+
+def _segments(task: str, kind: str, k: int, seed: int, records: list[StepRecord]) -> list[Segment]:
+    out = []
+    for r in records:
+        out.append(Segment(
+            name=segment_name("demo" if kind == "demo" else "recovery", k, r.step), task=task, step=r.step, demo=k,
+            kind="demo" if kind == "demo" else "recovery", seed=seed, cloud_n3=r.cloud_n3,
+            rope_nodes_k3=r.start_state.nodes(), rope_state_l13=r.start_state.to_array(), trajectory=r.trajectory))
+    return out
+
+
+@dataclass
+class BuildReport:
+    demo_attempts: int = 0
+    demo_failures: dict[str, int] = field(default_factory=dict)
+    recovery_attempts: int = 0
+    recovery_notes: dict[str, int] = field(default_factory=dict)
+
+
+def build_library(task: str, seed: int, *, spec: LibrarySpec | None = None, workers: int = 2,
+                  progress: bool = True, report: BuildReport | None = None) -> DemoLibrary:
+    """Generate ``task``'s library from ``seed`` (see the module docstring)."""
+    from tqdm import tqdm
+
+    spec = spec or LIBRARY_SPECS[task]
+    report = report if report is not None else BuildReport()
+    segments: list[Segment] = []
+    demo_params: dict[str, dict[str, Any]] = {}
+    bar = tqdm(total=spec.n_demos + spec.n_recoveries, desc=f"{task} library", unit="demo", disable=not progress)
+    n_ok = 0
+    attempt = 0
+    while n_ok < spec.n_demos:
+        if attempt >= spec.max_attempts:
+            raise RuntimeError(f"only {n_ok} successful demonstrations in {attempt} attempts")
+        chunk = max(2 * workers, int(1.3 * (spec.n_demos - n_ok)) + 1)
+        jobs = [(task, attempt_seed(seed, a), spec.starts) for a in range(attempt, min(attempt + chunk,
+                                                                                          spec.max_attempts))]
+        for demo_seed, ok, error, records, params in _parallel(_demo_job, jobs, workers):
+            attempt += 1
+            report.demo_attempts += 1
+            if n_ok >= spec.n_demos:
+                continue  # chunk overshoot: ignored, so the library does not depend on chunking
+            if not ok:
+                cause = (error or "?").split(" (")[0]
+                report.demo_failures[cause] = report.demo_failures.get(cause, 0) + 1
+                continue
+            segments.extend(_segments(task, "demo", n_ok, demo_seed, records))
+            demo_params[f"demo{n_ok}"] = params
+            n_ok += 1
+            bar.update(1)
+    n_rec = 0
+    rec_attempt = 0
+    candidates = [s for s in segments if s.step in spec.recovery_steps]
+    while n_rec < spec.n_recoveries and rec_attempt < spec.max_recovery_attempts:
+        chunk = max(2 * workers, 3 * (spec.n_recoveries - n_rec))
+        stop = min(rec_attempt + chunk, spec.max_recovery_attempts)
+        seeds = [recovery_seed(seed, r) for r in range(rec_attempt, stop)]
+        jobs = [(task, s, len(candidates), candidates[_pick(s, len(candidates))[1]]) for s in seeds]
+        for rec_seed, source, records, note in _parallel(_recovery_job, jobs, workers):
+            rec_attempt += 1
+            report.recovery_attempts += 1
+            key = note.split(" (")[0]
+            report.recovery_notes[key] = report.recovery_notes.get(key, 0) + 1
+            if records is None or n_rec >= spec.n_recoveries:
+                continue
+            segments.extend(_segments(task, "recovery", n_rec, rec_seed, records))
+            demo_params[f"recovery{n_rec}"] = {"source": source}
+            n_rec += 1
+            bar.update(1)
+    bar.close()
+    generator = {"version": GENERATOR_VERSION, "spec": asdict(spec), "demo_attempts": report.demo_attempts,
+                 "recovery_attempts": report.recovery_attempts, "demo_failures": report.demo_failures,
+                 "recovery_notes": report.recovery_notes, "params": demo_params}
+    return DemoLibrary(task=task, segments=segments, seed=seed, generator=generator, git_revision=git_revision(),
+                       created=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"))

@@ -1,0 +1,290 @@
+"""Candidate simulations in a pool of spawned worker processes, results written as each finishes.
+
+Design:
+- One ``ProcessPoolExecutor`` (``spawn``: the server process runs numba/OpenMP registrations and
+  must not fork) with ``workers`` processes, created in the app lifespan.
+- The service keeps its own queue and hands the pool at most ``workers`` jobs at a time, so a
+  candidate is marked ``running`` exactly when a process takes it (the pool's own queue would hide
+  that) and queued work of a step that stopped being current can be dropped (``drop_step``).
+- Requests are served first come, first served; within a request, in rank order. A candidate that
+  is queued or running is never queued twice.
+- Results are written by one writer thread: the candidate row gets status, outcome, outcome state
+  and the replay (float32, at most ``max_frames`` frames). A result is written only if its step
+  still holds the state it was computed from (undo + recommit, resample), compared by digest.
+- On a clean stop, running candidates go back to pending (still requested); after a crash the next
+  start does the same (``reset_running``) and re-queues them (``LabelingService.recover``): the
+  database never shows a candidate as done without its result.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import hashlib
+import heapq
+import itertools
+import logging
+import multiprocessing
+import queue
+import threading
+import traceback
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from sqlalchemy import select, update
+from sqlalchemy.orm import Session, sessionmaker
+
+from core.mdp import MDPParams
+from db.base import utcnow
+from db.models import Candidate, CandidateStatus, Step
+from db.session import execute_update
+from server.labeling import sim_worker
+from server.labeling.sim_worker import SimJob, SimOutput
+
+log = logging.getLogger(__name__)
+
+_SPAWN = multiprocessing.get_context("spawn")
+
+
+def state_digest(state: np.ndarray) -> str:
+    return hashlib.sha256(np.ascontiguousarray(state).tobytes()).hexdigest()
+
+
+@dataclass(order=True)
+class SimRequest:
+    sort_key: tuple[int, int]
+    candidate_id: int = field(compare=False)
+    step_id: int = field(compare=False)
+    execution_id: int = field(compare=False)
+    segment_name: str = field(compare=False)
+    state_sha: str = field(compare=False)
+    job: SimJob = field(compare=False, repr=False)
+
+    @property
+    def key(self) -> tuple[int, str]:
+        return (self.candidate_id, self.state_sha)
+
+
+Listener = Callable[[int, int], None]  # (execution_id, candidate_id) after a status change
+
+
+def reset_running(session_factory: sessionmaker[Session]) -> int:
+    """Running candidates (their process is gone) become pending again; returns how many."""
+    with session_factory() as session:
+        n = execute_update(
+            session,
+            update(Candidate).where(Candidate.sim_status == CandidateStatus.RUNNING).values(
+                sim_status=CandidateStatus.PENDING
+            ),
+        )
+        session.commit()
+    return n
+
+
+class SimulationService:
+    def __init__(
+        self, session_factory: sessionmaker[Session], *, workers: int, max_frames: int, listener: Listener | None = None
+    ) -> None:
+        self.session_factory = session_factory
+        self.workers = workers
+        self.max_frames = max_frames
+        self.listener = listener
+        self._pool: cf.ProcessPoolExecutor | None = None
+        self._lock = threading.Lock()
+        self._queue: list[SimRequest] = []
+        self._known: set[tuple[int, str]] = set()  # (candidate id, state digest) queued or in flight
+        self._in_flight: dict[cf.Future[SimOutput], SimRequest] = {}
+        self._results: queue.Queue[tuple[SimRequest, cf.Future[SimOutput]] | None] = queue.Queue()
+        self._writer: threading.Thread | None = None
+        self._seq = itertools.count()
+        self._stopping = False
+
+    # -- lifecycle --------------------------------------------------------------------------------
+
+    def start(self) -> None:
+        self._pool = cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=_SPAWN)
+        self._writer = threading.Thread(target=self._write_loop, name="candidate-writer", daemon=True)
+        self._writer.start()
+
+    def warm_up(self, mdp: MDPParams) -> None:
+        """Start every worker process now and let it import the simulator (in the background)."""
+        assert self._pool is not None
+        for _ in range(self.workers):
+            self._pool.submit(sim_worker.warm_up, mdp)
+
+    def call(self, func: Callable[..., Any], *args: Any, timeout: float = 300.0) -> Any:
+        """Run ``func(*args)`` in a worker process and wait for it (e.g. a perturbation)."""
+        assert self._pool is not None
+        return self._pool.submit(func, *args).result(timeout=timeout)
+
+    def stop(self) -> None:
+        with self._lock:
+            self._stopping = True
+            self._queue.clear()
+            running = [request.candidate_id for request in self._in_flight.values()]
+        pool, self._pool = self._pool, None
+        if pool is not None:
+            processes = list((getattr(pool, "_processes", None) or {}).values())
+            pool.shutdown(wait=False, cancel_futures=True)
+            for process in processes:  # a simulation takes seconds: do not wait for it
+                process.terminate()
+            for process in processes:
+                process.join(5)
+        self._results.put(None)
+        if self._writer is not None:
+            self._writer.join(10)
+        if running:
+            with self.session_factory() as session:
+                execute_update(
+                    session,
+                    update(Candidate)
+                    .where(Candidate.id.in_(running), Candidate.sim_status == CandidateStatus.RUNNING)
+                    .values(sim_status=CandidateStatus.PENDING),
+                )
+                session.commit()
+
+    # -- queue ------------------------------------------------------------------------------------
+
+    def make_request(
+        self, *, candidate: Candidate, step: Step, segment: Any, mdp: MDPParams, request_seq: int
+    ) -> SimRequest:
+        job = SimJob(mdp=mdp, state_l13=np.asarray(step.state), segment=segment, max_frames=self.max_frames)
+        return SimRequest(
+            sort_key=(request_seq, candidate.rank),
+            candidate_id=candidate.id,
+            step_id=step.id,
+            execution_id=step.execution_id,
+            segment_name=candidate.segment_name,
+            state_sha=state_digest(step.state),
+            job=job,
+        )
+
+    def next_request_seq(self) -> int:
+        return next(self._seq)
+
+    def submit(self, requests: Iterable[SimRequest]) -> list[int]:
+        """Queue the requests whose candidates are not queued or running yet; returns their ids."""
+        added = []
+        with self._lock:
+            if self._stopping:
+                return []
+            for request in requests:
+                if request.key in self._known:
+                    continue
+                self._known.add(request.key)
+                heapq.heappush(self._queue, request)
+                added.append(request.candidate_id)
+        self._fill()
+        return added
+
+    def drop_step(self, step_id: int) -> None:
+        """Forget queued (not running) work of a step; its candidates stay requested and pending."""
+        with self._lock:
+            kept = [r for r in self._queue if r.step_id != step_id]
+            for r in self._queue:
+                if r.step_id == step_id:
+                    self._known.discard(r.key)
+            self._queue = kept
+            heapq.heapify(self._queue)
+
+    def is_known(self, candidate_id: int, state_sha: str) -> bool:
+        with self._lock:
+            return (candidate_id, state_sha) in self._known
+
+    def _fill(self) -> None:
+        started: list[SimRequest] = []
+        with self._lock:
+            while self._queue and len(self._in_flight) < self.workers and self._pool is not None:
+                request = heapq.heappop(self._queue)
+                if not self._mark_running(request):
+                    self._known.discard(request.key)  # deleted or finished meanwhile
+                    continue
+                try:
+                    future = self._pool.submit(sim_worker.simulate, request.job)
+                except RuntimeError:  # the pool is shutting down
+                    self._known.discard(request.key)
+                    break
+                self._in_flight[future] = request
+                future.add_done_callback(lambda f, r=request: self._results.put((r, f)))
+                started.append(request)
+        for request in started:
+            self._notify(request)
+
+    def _mark_running(self, request: SimRequest) -> bool:
+        with self.session_factory() as session:
+            n = execute_update(
+                session,
+                update(Candidate)
+                .where(Candidate.id == request.candidate_id, Candidate.step_id == request.step_id,
+                       Candidate.segment_name == request.segment_name,
+                       Candidate.sim_status == CandidateStatus.PENDING)
+                .values(sim_status=CandidateStatus.RUNNING),
+            )
+            session.commit()
+        return n == 1
+
+    def _notify(self, request: SimRequest) -> None:
+        if self.listener is not None:
+            try:
+                self.listener(request.execution_id, request.candidate_id)
+            except Exception:  # noqa: BLE001 - a listener must not stop the simulations
+                log.exception("candidate listener failed")
+
+    # -- results ----------------------------------------------------------------------------------
+
+    def _write_loop(self) -> None:
+        while True:
+            item = self._results.get()
+            if item is None:
+                return
+            request, future = item
+            with self._lock:
+                self._in_flight.pop(future, None)
+                self._known.discard(request.key)
+                stopping = self._stopping
+            if not stopping and not future.cancelled():
+                try:
+                    self._write(request, future)
+                except Exception:  # noqa: BLE001
+                    log.exception("could not write the result of candidate %s", request.candidate_id)
+                self._notify(request)
+            if not stopping:
+                self._fill()
+
+    def _write(self, request: SimRequest, future: cf.Future[SimOutput]) -> None:
+        values: dict[str, Any]
+        error = future.exception()
+        if error is not None:
+            text = "".join(traceback.format_exception_only(type(error), error)).strip()
+            log.warning("candidate %s (%s) failed: %s", request.candidate_id, request.segment_name, text)
+            values = {"sim_status": CandidateStatus.ERROR, "error": text[:2000]}
+        else:
+            out = future.result()
+            values = {
+                "sim_status": CandidateStatus.DONE,
+                "error": None,
+                "knot_type": out.knot_type,
+                "n_crossings": out.n_crossings,
+                "failure_cause": out.failure,
+                "outcome_state": out.outcome_state_l13,
+                "replay_rope": out.replay_rope_tk3,
+                "replay_grippers": out.replay_grippers_tg44,
+                "replay_opening": out.replay_opening_tg,
+                "replay_time": out.replay_time_t,
+                "sim_seconds": out.sim_seconds,
+                "updated_at": utcnow(),
+            }
+        with self.session_factory() as session:
+            state = session.scalar(select(Step.state).where(Step.id == request.step_id))
+            if state is None or state_digest(state) != request.state_sha:
+                log.info("dropping the result of candidate %s: its step changed", request.candidate_id)
+                return
+            execute_update(
+                session,
+                update(Candidate)
+                .where(Candidate.id == request.candidate_id, Candidate.step_id == request.step_id,
+                       Candidate.segment_name == request.segment_name)
+                .values(**values),
+            )
+            session.commit()

@@ -1,0 +1,128 @@
+"""Schemas of the labeling session API (start, current step, simulate, commit, failure, undo, ...).
+
+Arrays travel as nested lists in metres: ``nodes`` (k, 3) rope polyline, ``cloud`` (n, 3) observed
+points; replays (t = frame) ``rope`` (t, k, 3), ``grippers`` (t, 2, 4, 4) tool frames of the l and r
+grippers, ``opening`` (t, 2) finger gaps, ``time`` (t,) seconds since the start of the segment.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from db.models import ExecutionStatus
+from server.schemas.executions import ExecutionSummary
+
+PublicSimStatus = Literal["pending", "queued", "running", "done", "error"]
+InitialStateFrom = Literal["perturbed", "library_start"]
+
+
+class _Body(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class ExecutionCreate(_Body):
+    task: str = Field(description="Task name, e.g. overhand or figure_eight.", min_length=1, max_length=64)
+    seed: int | None = Field(None, ge=0, lt=2**31, description="Seed of the initial state; random if omitted.")
+    library: str | None = Field(None, description="Library name; must be the task's loaded library if given.")
+    initial_state_from: InitialStateFrom | None = Field(
+        None,
+        description="perturbed: a library demo's start state perturbed by the benchmark protocol (default "
+        "when core.tasks provides it); library_start: a library demo's recorded start state, unchanged.",
+    )
+    start_segment: str | None = Field(
+        None, description="Take the start state of this segment (default: a step-0 segment chosen by the seed)."
+    )
+
+
+class VersionedBody(_Body):
+    expected_version: int | None = Field(
+        None, description="The execution version this request was made against; 409 if it changed since."
+    )
+
+
+class SimulateRequest(_Body):
+    count: int = Field(10, ge=1, description="Simulate the top `count` candidates by registration cost.")
+    segments: list[str] | None = Field(
+        None, min_length=1, max_length=1000, description="Simulate these segments instead of the top `count`."
+    )
+
+
+class CommitRequest(VersionedBody):
+    step: int = Field(ge=0, description="Index of the step the candidate belongs to (the current step).")
+    segment: str = Field(min_length=1, max_length=128)
+    candidate_id: int | None = Field(None, description="Optional: the candidate's id, checked to be of that step.")
+
+
+class StepRequest(VersionedBody):
+    step: int = Field(ge=0)
+
+
+class ResampleRequest(VersionedBody):
+    seed: int | None = Field(None, ge=0, lt=2**31, description="New seed (default: the current seed + 1).")
+
+
+class CandidatePublic(BaseModel):
+    id: int
+    rank: int
+    segment: str
+    registration_cost: float
+    cost_components: dict[str, float] | None
+    status: PublicSimStatus = Field(description="pending: not requested; queued; running; done; error.")
+    knot_type: str | None
+    n_crossings: int | None
+    failure_cause: str | None = Field(description="misgrasp, infeasible, off_table, ... (null: no failure).")
+    reaches_goal: bool | None = Field(description="Did the simulated outcome tie the task's knot (null: unknown).")
+    error: str | None
+    sim_seconds: float | None
+    has_replay: bool
+
+
+class StateView(BaseModel):
+    nodes: list[list[float]]
+    cloud: list[list[float]]
+    knot_type: str
+    n_crossings: int
+
+
+class SimulationProgress(BaseModel):
+    n_candidates: int
+    pending: int
+    queued: int
+    running: int
+    done: int
+    error: int
+
+
+class CurrentStep(BaseModel):
+    execution: ExecutionSummary
+    status: ExecutionStatus
+    step: int = Field(description="Index of the current (last) step.")
+    n_committed: int
+    action_limit: int
+    actions_left: int
+    goal: str
+    library: str | None
+    state: StateView
+    candidates: list[CandidatePublic] = Field(description="Ranked by registration cost (rank 0 first).")
+    progress: SimulationProgress
+
+
+class SimulateResponse(BaseModel):
+    step: int
+    queued: list[str] = Field(description="Segments newly queued by this request.")
+    already: list[str] = Field(description="Segments that were queued, running or done already.")
+    progress: SimulationProgress
+
+
+class Replay(BaseModel):
+    execution_id: int
+    step: int
+    segment: str
+    n_frames: int
+    grippers: list[str] = ["l", "r"]
+    time: list[float]
+    rope: list[list[list[float]]]
+    gripper_hmats: list[list[list[list[float]]]]
+    opening: list[list[float]]

@@ -1,0 +1,24 @@
+"""The oracle labels an execution to the knot with the true simulator."""
+
+from __future__ import annotations
+
+from core.demos import DemoLibrary
+from core.evaluate import EpisodeConfig
+from core.oracle import Oracle, OracleParams
+from tests.core.tiny_library import start_of, tiny_library, tiny_library_path  # noqa: F401
+
+
+def test_oracle_labels_one_execution_to_the_knot(tiny_library: DemoLibrary) -> None:  # noqa: F811
+    config = EpisodeConfig.for_task("overhand")
+    oracle = Oracle(tiny_library, config=config, params=OracleParams(n_candidates=4, max_simulations=6))
+    try:
+        result = oracle.label(start_of(tiny_library, 1), execution_id=7, seed=1)
+    finally:
+        oracle.close()
+    assert result.found
+    run = result.run
+    assert [s.action for s in run.steps] == ["demo0-seg01", "demo0-seg02"]
+    assert [s.knot_after for s in run.steps] == [False, True]
+    assert run.reached_goal and run.source == "oracle" and run.execution_id == 7
+    assert result.n_simulations == 2  # phase prior: the right segment first at each state
+    assert run.steps[0].candidates[0].segment == "demo0-seg01"

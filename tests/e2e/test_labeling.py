@@ -1,0 +1,150 @@
+"""The labeling page in a real browser, against the real simulator and a tiny 4-segment library:
+an expert labels to the knot with the keyboard only, the viser view shows the rope, the labels land
+in the database; undo and failure marking; two labelers at once."""
+
+from __future__ import annotations
+
+import io
+import re
+from typing import Any
+
+import numpy as np
+from playwright.sync_api import expect
+from sqlalchemy import select
+
+from db.models import Execution, FailureState, Step
+from db.session import create_db_engine, create_session_factory
+from tests.e2e.conftest import TINY_SEGMENTS, LiveServer, PageFactory, screenshot
+
+SIM_TIMEOUT = 90_000  # ms: candidate simulations on a shared 2-core machine
+
+
+def start_execution(page: Any, server: LiveServer) -> int:
+    """Open the labeling page and start an overhand execution from the library's start (key n)."""
+    page.goto(f"{server.url}/label")
+    expect(page.locator("body[data-ready='1']")).to_have_count(1)
+    page.select_option("#task", "overhand")
+    page.select_option("#start-from", "library_start")
+    page.evaluate("document.activeElement.blur()")  # shortcuts do not fire inside form fields
+    page.keyboard.press("n")
+    expect(page.locator("#execution-info")).to_be_visible()
+    page.wait_for_url(re.compile(r"execution=\d+&step=0"))
+    return int(page.locator("#execution-id").text_content())
+
+
+def choose_by_keyboard(page: Any, segment: str) -> None:
+    """Wait until ``segment`` is simulated, then select it with its number key."""
+    item = page.locator(f'#candidates li[data-segment="{segment}"]')
+    expect(item).to_have_attribute("data-status", "done", timeout=SIM_TIMEOUT)
+    position = page.locator("#candidates li").evaluate_all(
+        f"(items) => items.findIndex((li) => li.dataset.segment === {segment!r})"
+    )
+    assert 0 <= position < 9
+    page.keyboard.press(str(position + 1))
+    expect(item).to_have_attribute("aria-selected", "true")
+
+
+def wait_step(page: Any, index: int) -> None:
+    expect(page.locator("#step-counter")).to_have_attribute("data-step", str(index), timeout=30_000)
+
+
+def steps_in_db(server: LiveServer, execution_id: int) -> list[Step]:
+    engine = create_db_engine(server.db_url)
+    try:
+        with create_session_factory(engine)() as session:
+            steps = list(session.scalars(select(Step).where(Step.execution_id == execution_id).order_by(Step.index)))
+            for step in steps:
+                _ = step.labeler  # load before the session closes
+            return steps
+    finally:
+        engine.dispose()
+
+
+def not_blank(png: bytes) -> bool:
+    from PIL import Image
+
+    pixels = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.int16)
+    colors = len(np.unique(pixels.reshape(-1, 3) // 8, axis=0))
+    return float(pixels.std()) > 3.0 and colors > 20
+
+
+def test_label_an_execution_to_the_knot_with_the_keyboard(labeling_server: LiveServer, new_page: PageFactory) -> None:
+    page = new_page(labeler="alice")
+    execution_id = start_execution(page, labeling_server)
+    for index, segment in enumerate(TINY_SEGMENTS[:3]):
+        wait_step(page, index)
+        choose_by_keyboard(page, segment)
+        expect(page.locator("#frame-label")).not_to_have_text("—")  # its replay is playing
+        if index == 0:
+            page.keyboard.press("Space")  # pause, scrub, play: the viewer follows
+            expect(page.locator("#play")).to_have_attribute("aria-pressed", "false")
+            page.keyboard.press("End")
+            expect(page.locator("#scrub")).not_to_have_value("0")
+            page.keyboard.press("Home")
+            expect(page.locator("#scrub")).to_have_value("0")
+            page.keyboard.press("ArrowRight")
+            expect(page.locator("#scrub")).to_have_value("1")
+            viewer = page.locator("#viser-frame, #replay-canvas").first
+            expect(viewer).to_be_visible()
+            if page.locator("#viser-frame").count():
+                page.frame_locator("#viser-frame").locator("canvas").first.wait_for(timeout=30_000)
+            page.wait_for_timeout(1500)  # a few rendered frames
+            assert not_blank(viewer.screenshot()), "the viser view is blank"
+            screenshot(page, "label-step0")
+        page.keyboard.press("Enter")
+    expect(page.locator("#knot-banner")).to_contain_text("Knot tied", timeout=30_000)
+    expect(page.locator("#execution-status")).to_have_text("complete")
+    screenshot(page, "label-knot")
+
+    steps = steps_in_db(labeling_server, execution_id)
+    assert [s.action for s in steps if s.action is not None] == TINY_SEGMENTS[:3]
+    assert all(s.labeler is not None and s.labeler.name == "alice" for s in steps if s.action is not None)
+    assert [s.result_is_knot for s in steps if s.action is not None] == [False, False, True]
+
+
+def test_undo_and_failure(labeling_server: LiveServer, new_page: PageFactory) -> None:
+    page = new_page(labeler="bob")
+    execution_id = start_execution(page, labeling_server)
+    choose_by_keyboard(page, TINY_SEGMENTS[0])
+    page.keyboard.press("Enter")
+    wait_step(page, 1)
+    assert steps_in_db(labeling_server, execution_id)[0].action == TINY_SEGMENTS[0]
+    page.keyboard.press("u")
+    wait_step(page, 0)
+    steps = steps_in_db(labeling_server, execution_id)
+    assert len(steps) == 1 and steps[0].action is None
+    page.keyboard.press("f")
+    expect(page.locator("#execution-status")).to_have_text("failed")
+    expect(page.locator("#knot-banner")).to_contain_text("failed")
+    engine = create_db_engine(labeling_server.db_url)
+    with create_session_factory(engine)() as session:
+        failures = list(session.scalars(select(FailureState).where(FailureState.execution_id == execution_id)))
+        assert len(failures) == 1
+        assert session.get_one(Execution, execution_id).status == "failed"
+    engine.dispose()
+    page.keyboard.press("u")  # the failure mark is undone too: the execution reopens
+    expect(page.locator("#execution-status")).to_have_text("in progress")
+    # A deep link reopens the execution at its step, in a fresh page.
+    again = new_page(labeler="bob")
+    again.goto(f"{labeling_server.url}/label?execution={execution_id}&step=0")
+    wait_step(again, 0)
+    expect(again.locator("#execution-id")).to_have_text(str(execution_id))
+
+
+def test_two_labelers_at_once(labeling_server: LiveServer, new_page: PageFactory) -> None:
+    alice, bob = new_page(labeler="alice"), new_page(labeler="bob")
+    ids = [start_execution(alice, labeling_server), start_execution(bob, labeling_server)]
+    assert ids[0] != ids[1]
+    for page in (alice, bob):
+        choose_by_keyboard(page, TINY_SEGMENTS[0])
+    alice.keyboard.press("Enter")
+    wait_step(alice, 1)
+    expect(bob.locator("#step-counter")).to_have_attribute("data-step", "0")  # bob's view did not move
+    bob.keyboard.press("Enter")
+    wait_step(bob, 1)
+    for execution_id, name in zip(ids, ("alice", "bob"), strict=True):
+        steps = steps_in_db(labeling_server, execution_id)
+        assert steps[0].action == TINY_SEGMENTS[0] and steps[0].labeler.name == name
+        assert len(steps) == 2 and steps[1].action is None
+    expect(alice.locator("#execution-id")).to_have_text(str(ids[0]))
+    expect(bob.locator("#execution-id")).to_have_text(str(ids[1]))

@@ -1,0 +1,231 @@
+// Replay of a candidate: the viser view (an <iframe> of the app's viser server, this page's own
+// client scene) plus the play / pause / scrub controls under it.
+//
+// The timeline is kept here (frame index, playing, speed) and the viewer is told what to show:
+//   - viser: the server's viewer endpoints bind this page's viser client to the execution and play
+//     the candidate (play / pause / seek);
+//   - fallback (no viser on this server): a top-down canvas drawing of the replay (rope + both
+//     grippers) from the replay endpoint, so labelling never stops.
+
+import { authUrl, el, get, post } from "./api.js";
+
+const GRIPPER_COLORS = ["#e0457b", "#2f9be0"]; // l, r
+
+export class Player {
+  constructor({ frameLabel, scrub, playButton, speed, viewer, placeholder }) {
+    Object.assign(this, { frameLabel, scrub, playButton, speedSelect: speed, viewerBox: viewer, placeholder });
+    this.replay = null; // {n_frames, time, rope, gripper_hmats, opening}
+    this.frame = 0;
+    this.playing = false;
+    this.viser = null; // {url, client, ...} from GET /api/viewer
+    this.iframe = null;
+    this.canvas = null;
+    this.current = null; // {execution, step, segment}
+    this.token = 0;
+    this.lastTick = 0;
+    this.lastSync = 0;
+    playButton.addEventListener("click", () => this.toggle());
+    scrub.addEventListener("input", () => { this.pause(); this.seek(Number(scrub.value)); });
+    this.tick = this.tick.bind(this);
+    window.addEventListener("resize", () => this.draw());
+  }
+
+  get speed() {
+    return Number(this.speedSelect.value) || 1;
+  }
+
+  // ------------------------------------------------------------ the viewer
+
+  async bind(execution) {
+    this.execution = execution;
+    if (this.viser === null) {
+      try {
+        this.viser = await get(`/api/viewer?execution=${execution}`);
+      } catch {
+        this.viser = false; // no viser here: draw replays on a canvas
+      }
+    }
+    if (this.viser && this.viser.url) {
+      if (!this.iframe) {
+        this.iframe = el("iframe", { id: "viser-frame", title: "3-D view of the rope (viser)", src: this.viserUrl(), allow: "fullscreen" });
+        this.iframe.tabIndex = -1; // keep keyboard focus on the page: its shortcuts drive labelling
+        this.placeholder.replaceWith(this.iframe);
+      }
+      await this.viewerCall("bind", { execution });
+    } else if (!this.canvas) {
+      this.canvas = el("canvas", { id: "replay-canvas", role: "img", "aria-label": "Top-down view of the candidate's replay" });
+      this.placeholder.replaceWith(this.canvas);
+    }
+  }
+
+  viserUrl() {
+    const url = new URL(this.viser.url, location.origin);
+    if (this.viser.url.startsWith("/")) return authUrl(url.pathname + url.search);
+    return url.toString();
+  }
+
+  async viewerCall(action, body) {
+    if (!this.viser || !this.viser.url) return null;
+    const path = (this.viser.endpoints ?? {})[action];
+    if (!path) return null;
+    try {
+      return await post(path, { ...body, client: this.viser.client ?? null });
+    } catch (error) {
+      console.warn(`viewer ${action}: ${error.message}`);
+      return null;
+    }
+  }
+
+  // ------------------------------------------------------------ timeline
+
+  /** No candidate playing: show ``still`` (the current state: {nodes, cloud}) if given. */
+  clear(still = null) {
+    this.pause();
+    this.token++;
+    this.still = still;
+    this.replay = null;
+    this.current = null;
+    this.frame = 0;
+    this.scrub.max = 0;
+    this.scrub.value = 0;
+    this.scrub.disabled = true;
+    this.frameLabel.textContent = "—";
+    this.draw();
+  }
+
+  async playCandidate({ execution, step, segment, loadReplay }) {
+    const token = ++this.token;
+    this.pause();
+    this.current = { execution, step, segment };
+    let replay = null;
+    try {
+      replay = await loadReplay();
+    } catch (error) {
+      this.frameLabel.textContent = `no replay (${error.message})`;
+      return;
+    }
+    if (token !== this.token) return; // another candidate was selected meanwhile
+    this.replay = replay;
+    this.frame = 0;
+    this.scrub.max = Math.max(0, replay.n_frames - 1);
+    this.scrub.value = 0;
+    this.scrub.disabled = replay.n_frames < 2;
+    await this.viewerCall("show", { execution, step, segment });
+    this.play();
+  }
+
+  toggle() {
+    if (this.playing) this.pause();
+    else this.play();
+  }
+
+  play() {
+    if (!this.replay) return;
+    if (this.frame >= this.replay.n_frames - 1) this.frame = 0;
+    this.playing = true;
+    this.playButton.textContent = "❚❚ Pause";
+    this.playButton.setAttribute("aria-pressed", "true");
+    this.lastTick = performance.now();
+    this.viewerCall("play", { ...this.current, frame: Math.round(this.frame), speed: this.speed });
+    requestAnimationFrame(this.tick);
+    this.show();
+  }
+
+  pause() {
+    if (this.playing) this.viewerCall("pause", { ...this.current, frame: Math.round(this.frame) });
+    this.playing = false;
+    this.playButton.textContent = "▶ Play";
+    this.playButton.setAttribute("aria-pressed", "false");
+  }
+
+  step(delta) {
+    if (!this.replay) return;
+    this.pause();
+    this.seek(Math.round(this.frame) + delta);
+  }
+
+  seek(frame) {
+    if (!this.replay) return;
+    const last = this.replay.n_frames - 1;
+    this.frame = Math.max(0, Math.min(last, frame === Infinity ? last : frame));
+    this.viewerCall("seek", { ...this.current, frame: Math.round(this.frame) });
+    this.show();
+  }
+
+  frameSeconds() {
+    const t = this.replay?.time;
+    if (t && t.length > 1) return (t[t.length - 1] - t[0]) / (t.length - 1);
+    return 1 / 20;
+  }
+
+  tick(now) {
+    if (!this.playing || !this.replay) return;
+    const dt = (now - this.lastTick) / 1000;
+    this.lastTick = now;
+    // Replays are subsampled to a few dozen frames of a motion lasting several seconds: play them at
+    // real time times the chosen speed.
+    this.frame += (dt * this.speed) / this.frameSeconds();
+    const last = this.replay.n_frames - 1;
+    if (this.frame >= last) {
+      this.frame = last;
+      this.show();
+      this.pause();
+      return;
+    }
+    this.show();
+    requestAnimationFrame(this.tick);
+  }
+
+  show() {
+    if (!this.replay) return;
+    const i = Math.round(this.frame);
+    this.scrub.value = i;
+    const t = this.replay.time?.[i];
+    this.frameLabel.textContent = `${i + 1}/${this.replay.n_frames}${t !== undefined ? ` · ${t.toFixed(1)} s` : ""}`;
+    document.body.dataset.frame = String(i);
+    this.draw();
+  }
+
+  // ------------------------------------------------------------ canvas fallback
+
+  draw() {
+    const canvas = this.canvas;
+    if (!canvas) return;
+    const rect = canvas.getBoundingClientRect();
+    const w = Math.max(100, Math.floor(rect.width));
+    const h = Math.max(100, Math.floor(rect.height));
+    if (canvas.width !== w || canvas.height !== h) { canvas.width = w; canvas.height = h; }
+    const g = canvas.getContext("2d");
+    g.fillStyle = "#20242a";
+    g.fillRect(0, 0, w, h);
+    const source = this.replay ?? (this.still?.nodes?.length ? { rope: [this.still.nodes] } : null);
+    if (!source) return;
+    const i = this.replay ? Math.round(this.frame) : 0;
+    const rope = source.rope[i];
+    // Fit all frames' rope points (x, y) into the canvas, same scale on both axes.
+    if (!this.bounds || this.bounds.source !== source.rope) {
+      let x0 = Infinity, x1 = -Infinity, y0 = Infinity, y1 = -Infinity;
+      for (const f of source.rope) for (const p of f) { x0 = Math.min(x0, p[0]); x1 = Math.max(x1, p[0]); y0 = Math.min(y0, p[1]); y1 = Math.max(y1, p[1]); }
+      this.bounds = { source: source.rope, x0, x1, y0, y1 };
+    }
+    const b = this.bounds;
+    const s = 0.85 * Math.min(w / Math.max(b.x1 - b.x0, 0.05), h / Math.max(b.y1 - b.y0, 0.05));
+    const cx = (b.x0 + b.x1) / 2, cy = (b.y0 + b.y1) / 2;
+    const px = (p) => [w / 2 + s * (p[0] - cx), h / 2 - s * (p[1] - cy)];
+    g.lineWidth = Math.max(3, s * 0.02);
+    g.lineCap = "round";
+    g.lineJoin = "round";
+    g.strokeStyle = "#f2c14e";
+    g.beginPath();
+    rope.forEach((p, k) => { const [x, y] = px(p); if (k) g.lineTo(x, y); else g.moveTo(x, y); });
+    g.stroke();
+    (this.replay?.gripper_hmats?.[i] ?? []).forEach((hmat, gi) => {
+      const [x, y] = px([hmat[0][3], hmat[1][3]]);
+      const open = this.replay?.opening?.[i]?.[gi] ?? 0;
+      g.fillStyle = GRIPPER_COLORS[gi % 2];
+      g.beginPath();
+      g.arc(x, y, open > 0.01 ? 9 : 6, 0, 2 * Math.PI);
+      g.fill();
+    });
+  }
+}
