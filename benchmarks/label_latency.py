@@ -47,7 +47,7 @@ def benchmark_library(path: Path, *, n_demos: int = 3) -> Path:
     return path
 
 
-def measure(page, url: str, n_candidates: int, timeout_s: float) -> tuple[float, float]:
+def measure(page, url: str, n_candidates: int, timeout_s: float) -> tuple[float, float, float]:
     page.goto(f"{url}/label")
     page.wait_for_selector("body[data-ready='1']")
     page.select_option("#task", "overhand")
@@ -66,7 +66,10 @@ def measure(page, url: str, n_candidates: int, timeout_s: float) -> tuple[float,
         f"() => Number(document.body.dataset.candidatesDone || 0) >= {n_candidates}", timeout=timeout_s * 1000
     )
     t_all = time.perf_counter() - t0
-    return t_first, t_all
+    execution = int(page.locator("#execution-id").text_content())
+    current = httpx.get(f"{url}/api/executions/{execution}/current", timeout=30).json()
+    sims = [c["sim_seconds"] for c in current["candidates"] if c["sim_seconds"] is not None]
+    return t_first, t_all, statistics.median(sims) if sims else float("nan")
 
 
 def main() -> int:
@@ -108,9 +111,9 @@ def main() -> int:
             server.stop()
     print(f"library: {library.name if args.library else 'scripted overhand x3'} ({n_segments} segments), "
           f"{args.sim_workers} simulation workers, {n_candidates} candidates simulated per step")
-    for i, (first, every) in enumerate(results):
+    for i, (first, every, sim) in enumerate(results):
         print(f"run {i + 1}{' (cold)' if i == 0 else ''}: first candidate playable {first:.2f} s, "
-              f"all {n_candidates} simulated {every:.2f} s")
+              f"all {n_candidates} simulated {every:.2f} s (median simulation {sim:.2f} s per candidate)")
     warm = results[1:] or results
     print(f"warm median: first playable {statistics.median(r[0] for r in warm):.2f} s (target <= 2 s), "
           f"all {n_candidates} {statistics.median(r[1] for r in warm):.2f} s (target <= 6 s)")

@@ -144,19 +144,22 @@ def settle_state(world: RopeWorld, state: RopeState) -> RopeState:
 
 
 def perturb(state: RopeState, rng: np.random.Generator, world: RopeWorld, *,
-            params: PerturbParams = PROTOCOL, table: TableParams = TABLE) -> RopeState:
-    """A settled perturbation of ``state`` (see the module docstring), drawn from ``rng``."""
+            params: PerturbParams = PROTOCOL, table: TableParams = TABLE, keep_crossings: bool = False) -> RopeState:
+    """A settled perturbation of ``state`` (see the module docstring), drawn from ``rng``.
+    ``keep_crossings``: instead of no crossing, require as many crossings as ``state`` has (for
+    perturbing intermediate states of a knot, e.g. a rope with a loop)."""
     rope = world.rope
     base = state.nodes()
+    want = crossing_count(base) if keep_crossings else 0
     for _ in range(params.max_tries):
         pushed = push(base, rng, params=params)
-        if crossing_count(pushed) != 0:
+        if crossing_count(pushed) != want:
             continue
         nodes = restore_length(pushed, n_links=rope.n_links, link_length=rope.link_length)
         new = state_from_nodes(nodes, n_links=rope.n_links, link_length=rope.link_length, radius=rope.radius,
                                table_top=table.top)
         settled = settle_state(world, new)
-        if world.on_table() and crossing_count(settled.nodes()) == 0:
+        if world.on_table() and crossing_count(settled.nodes()) == want:
             return settled
     raise ValueError(f"no valid perturbation in {params.max_tries} draws")
 

@@ -36,10 +36,11 @@ from server.labeling.libraries import LibraryRegistry, default_library_paths
 from server.labeling.service import LabelingContext, recover
 from server.labeling.simulator import SimulationService, reset_running
 from server.labeling.tasks import task_info
-from server.routes import evaluations, executions, exports, health, jobs, labelers, models
+from server.routes import evaluations, executions, exports, health, jobs, labelers, models, viewer
 from server.routes.pages import mount_pages
 from server.settings import Settings, settings_from_env
 from server.version import VERSION
+from server.viewer import proxy as viewer_proxy
 
 log = logging.getLogger(__name__)
 
@@ -53,6 +54,7 @@ OPENAPI_TAGS = [
     {"name": "models", "description": "Trained MMQE models."},
     {"name": "evaluations", "description": "Benchmark evaluations of policies."},
     {"name": "exports", "description": "Dataset downloads (HDF5)."},
+    {"name": "viewer", "description": "The viser 3-D viewer: URL to embed, client binding, replay playback."},
 ]
 
 
@@ -147,7 +149,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.job_modules = modules
     install_error_handlers(app)
     app.include_router(health.router, prefix=API_PREFIX)
-    for module in (labelers, executions, jobs, models, evaluations, exports):
+    for module in (labelers, executions, jobs, models, evaluations, exports, viewer):
         app.include_router(
             module.router,
             prefix=API_PREFIX,
@@ -155,4 +157,5 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             responses=error_responses(401, 403),
         )
     mount_pages(app)  # the browser pages and their assets (web/)
+    app.include_router(viewer_proxy.router)  # checks its own capability (browsers' websockets send no header)
     return app

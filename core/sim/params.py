@@ -47,7 +47,7 @@ class RopeParams:
     rolling_friction: float = 0.001  # m; without it a straight rope rolls sideways by itself
     linear_damping: float = 0.5
     angular_damping: float = 0.5
-    bend_max_force: float = 0.02  # N*m
+    bend_max_force: float = 0.0015  # N*m
     bend_model: BendModel = "plastic"
     joint_max_force: float = 500.0  # point-to-point joints: effectively unlimited
 
@@ -138,7 +138,7 @@ class GripperParams:
     finger_length: float = 0.03
     tip_margin: float = 0.01
     min_gap: float = 0.02
-    max_force: float = 1.0
+    max_force: float = 0.6  # N, tuned for the overhand rope (weight 1 N)
     slip_distance: float = 0.02
 
     def __post_init__(self) -> None:
@@ -170,7 +170,8 @@ class TableParams:
 # either side of a straight rope.
 OVERHAND_ROPE = RopeParams()
 # The figure-eight rope is thicker (radius 8 mm as in the original) and correspondingly heavier.
-FIGURE_EIGHT_ROPE = RopeParams(radius=0.008, mass=0.25, bend_max_force=0.04)
+FIGURE_EIGHT_ROPE = RopeParams(radius=0.008, mass=0.25, bend_max_force=0.006)
 DEFAULT_SIM = SimParams()
 DEFAULT_GRIPPER = GripperParams()
+FIGURE_EIGHT_GRIPPER = GripperParams(max_force=1.5)  # the same force / rope weight as the default
 TABLE = TableParams()

@@ -113,7 +113,10 @@ def _recovery_job(job: tuple[str, int, int, Segment]) -> tuple[int, str, list[St
     mdp = MDPParams(rope=script.rope)
     with RopeWorld(script.rope) as world, Transition(mdp) as transition:
         start = RopeState.from_array(seg.rope_state_l13, link_length=script.rope.link_length)
-        state = perturb(start, rng, world)
+        try:
+            state = perturb(start, rng, world, keep_crossings=True)
+        except ValueError:
+            return rec_seed, seg.name, None, "no perturbation"
         out = transition(state, seg)
         if out.failure is not None and out.failure != "misgrasp":
             return rec_seed, seg.name, None, f"transfer {out.failure}"
@@ -195,8 +198,8 @@ def build_library(task: str, seed: int, *, spec: LibrarySpec | None = None, work
         chunk = max(2 * workers, 3 * (spec.n_recoveries - n_rec))
         stop = min(rec_attempt + chunk, spec.max_recovery_attempts)
         seeds = [recovery_seed(seed, r) for r in range(rec_attempt, stop)]
-        jobs = [(task, s, len(candidates), candidates[_pick(s, len(candidates))[1]]) for s in seeds]
-        for rec_seed, source, records, note in _parallel(_recovery_job, jobs, workers):
+        rec_jobs = [(task, s, len(candidates), candidates[_pick(s, len(candidates))[1]]) for s in seeds]
+        for rec_seed, source, records, note in _parallel(_recovery_job, rec_jobs, workers):
             rec_attempt += 1
             report.recovery_attempts += 1
             key = note.split(" (")[0]

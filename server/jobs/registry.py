@@ -36,7 +36,7 @@ if TYPE_CHECKING:
 JobFunc = Callable[[dict[str, Any], "ProgressReporter"], dict[str, Any]]
 
 # Modules shipped with knotlab that register job kinds (train, evaluate, auto_label come here).
-BUILTIN_JOB_MODULES: tuple[str, ...] = ()
+BUILTIN_JOB_MODULES: tuple[str, ...] = ("server.jobs.kinds",)
 
 _REGISTRY: dict[str, JobKind] = {}
 

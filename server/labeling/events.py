@@ -8,6 +8,7 @@ asyncio queues living on the app's event loop. Events are small JSON dicts; a pa
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import threading
 from typing import Any
 
@@ -25,10 +26,8 @@ class EventBroker:
         with self._lock:
             targets = list(self._subscribers.get(execution_id, ()))
         for loop, queue in targets:
-            try:
+            with contextlib.suppress(RuntimeError):  # a closed loop: the subscriber is gone
                 loop.call_soon_threadsafe(queue.put_nowait, (event, data))
-            except RuntimeError:  # the loop is closed: the subscriber is gone
-                pass
 
     def subscribe(self, execution_id: int) -> tuple[asyncio.Queue[Event], Any]:
         """A queue receiving the execution's events, and the function that unsubscribes it.
@@ -53,7 +52,5 @@ class EventBroker:
             self._closed = True
             targets = [entry for entries in self._subscribers.values() for entry in entries]
         for loop, queue in targets:
-            try:
+            with contextlib.suppress(RuntimeError):
                 loop.call_soon_threadsafe(queue.put_nowait, _CLOSED)
-            except RuntimeError:
-                pass

@@ -111,7 +111,7 @@ class LibraryRegistry:
                 row_id = row.id
             registry.loaded[task] = LoadedLibrary(task, path, digest, library, row_id, name)
             log.info("library %s: %d segments for task %s", name, len(library), task)
-        for task, reason in registry.missing.items():
+        for reason in registry.missing.values():
             log.warning("%s", reason)
         return registry
 

@@ -229,7 +229,8 @@ def _task_info_or_default(execution: Execution) -> TaskInfo:
     try:
         return task_info(execution.task)
     except KeyError:
-        raise _error(status.HTTP_409_CONFLICT, f"execution {execution.id} is of unknown task {execution.task!r}")
+        raise _error(status.HTTP_409_CONFLICT,
+                     f"execution {execution.id} is of unknown task {execution.task!r}") from None
 
 
 # ------------------------------------------------------------------------------------------------

@@ -60,6 +60,7 @@ class SimRequest:
     segment_name: str = field(compare=False)
     state_sha: str = field(compare=False)
     job: SimJob = field(compare=False, repr=False)
+    attempts: int = field(default=0, compare=False)
 
     @property
     def key(self) -> tuple[int, str]:
@@ -99,6 +100,7 @@ class SimulationService:
         self._writer: threading.Thread | None = None
         self._seq = itertools.count()
         self._stopping = False
+        self._pool_broken = False
 
     # -- lifecycle --------------------------------------------------------------------------------
 
@@ -192,9 +194,19 @@ class SimulationService:
         with self._lock:
             return (candidate_id, state_sha) in self._known
 
+    def _replace_broken_pool(self) -> None:
+        # A worker died (killed, crashed in native code): the pool refuses all work from then on.
+        old, self._pool = self._pool, cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=_SPAWN)
+        self._pool_broken = False
+        if old is not None:
+            old.shutdown(wait=False, cancel_futures=True)
+        log.warning("a candidate-simulation process died; started a new pool")
+
     def _fill(self) -> None:
         started: list[SimRequest] = []
         with self._lock:
+            if self._pool_broken and not self._stopping and not self._in_flight:
+                self._replace_broken_pool()
             while self._queue and len(self._in_flight) < self.workers and self._pool is not None:
                 request = heapq.heappop(self._queue)
                 if not self._mark_running(request):
@@ -224,6 +236,13 @@ class SimulationService:
             session.commit()
         return n == 1
 
+    def _reset_to_pending(self, request: SimRequest) -> None:
+        with self.session_factory() as session:
+            execute_update(session, update(Candidate).where(Candidate.id == request.candidate_id,
+                                                            Candidate.sim_status == CandidateStatus.RUNNING)
+                           .values(sim_status=CandidateStatus.PENDING))
+            session.commit()
+
     def _notify(self, request: SimRequest) -> None:
         if self.listener is not None:
             try:
@@ -239,10 +258,24 @@ class SimulationService:
             if item is None:
                 return
             request, future = item
+            broken = not future.cancelled() and isinstance(future.exception(), cf.process.BrokenProcessPool)
             with self._lock:
                 self._in_flight.pop(future, None)
-                self._known.discard(request.key)
                 stopping = self._stopping
+                if broken and not stopping:
+                    self._pool_broken = True
+                if broken and not stopping and request.attempts == 0:
+                    # Not this candidate's fault, most likely: run it once more in the new pool.
+                    request.attempts += 1
+                    heapq.heappush(self._queue, request)
+                    self._reset_to_pending(request)
+                    broken_retry = True
+                else:
+                    self._known.discard(request.key)
+                    broken_retry = False
+            if broken_retry:
+                self._fill()
+                continue
             if not stopping and not future.cancelled():
                 try:
                     self._write(request, future)

@@ -51,6 +51,7 @@ class LiveServer:
             "KNOTLAB_EXTRA_JOB_MODULES": "tests.e2e.job_kinds",
             "KNOTLAB_JOB_POLL_SECONDS": "0.1",
             "KNOTLAB_JOB_PROGRESS_SECONDS": "0.1",
+            "KNOTLAB_VISER": "0",  # the labeling servers turn it on (labeling_env)
             **(env or {}),
         }
         self.process: subprocess.Popen[bytes] | None = None

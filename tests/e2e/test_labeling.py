@@ -9,12 +9,17 @@ import re
 from typing import Any
 
 import numpy as np
+import pytest
 from playwright.sync_api import expect
 from sqlalchemy import select
 
 from db.models import Execution, FailureState, Step
 from db.session import create_db_engine, create_session_factory
 from tests.e2e.conftest import TINY_SEGMENTS, LiveServer, PageFactory, screenshot
+
+# Real candidate simulations (about 5 s each on the shared 2-core machine): minutes in all, so the
+# module runs with the slow tests (CI: pytest -m slow).
+pytestmark = pytest.mark.slow
 
 SIM_TIMEOUT = 90_000  # ms: candidate simulations on a shared 2-core machine
 
@@ -74,12 +79,17 @@ def test_label_an_execution_to_the_knot_with_the_keyboard(labeling_server: LiveS
     for index, segment in enumerate(TINY_SEGMENTS[:3]):
         wait_step(page, index)
         choose_by_keyboard(page, segment)
-        expect(page.locator("#frame-label")).not_to_have_text("—")  # its replay is playing
+        expect(page.locator(f'body[data-replay="{segment}"]')).to_have_count(1)  # its replay is loaded
+        expect(page.locator("#frame-label")).to_contain_text("/")
         if index == 0:
-            page.keyboard.press("Space")  # pause, scrub, play: the viewer follows
-            expect(page.locator("#play")).to_have_attribute("aria-pressed", "false")
-            page.keyboard.press("End")
+            play = page.locator("#play")
+            page.keyboard.press("End")  # scrubbing pauses
+            expect(play).to_have_attribute("aria-pressed", "false")
             expect(page.locator("#scrub")).not_to_have_value("0")
+            page.keyboard.press("Space")  # play again from the start ...
+            expect(play).to_have_attribute("aria-pressed", "true")
+            page.keyboard.press("Space")  # ... and pause
+            expect(play).to_have_attribute("aria-pressed", "false")
             page.keyboard.press("Home")
             expect(page.locator("#scrub")).to_have_value("0")
             page.keyboard.press("ArrowRight")

@@ -37,39 +37,46 @@ export class Player {
   // ------------------------------------------------------------ the viewer
 
   async bind(execution) {
-    this.execution = execution;
-    if (this.viser === null) {
-      try {
-        this.viser = await get(`/api/viewer?execution=${execution}`);
-      } catch {
-        this.viser = false; // no viser here: draw replays on a canvas
-      }
+    // One view key per tab: this page's own viser scene (GET /api/viewer binds it by URL).
+    let key = sessionStorage.getItem("knotlab.view");
+    if (!key) {
+      key = `v${Math.random().toString(36).slice(2, 12)}`;
+      sessionStorage.setItem("knotlab.view", key);
     }
-    if (this.viser && this.viser.url) {
+    if (this.viser && this.viser.execution_id === execution) return;
+    try {
+      this.viser = await get(`/api/viewer?execution=${execution}&view=${key}`);
+    } catch {
+      this.viser = { enabled: false };
+    }
+    if (this.viser.enabled && this.viser.url) {
       if (!this.iframe) {
-        this.iframe = el("iframe", { id: "viser-frame", title: "3-D view of the rope (viser)", src: this.viserUrl(), allow: "fullscreen" });
+        this.iframe = el("iframe", { id: "viser-frame", title: "3-D view of the rope (viser)", allow: "fullscreen" });
         this.iframe.tabIndex = -1; // keep keyboard focus on the page: its shortcuts drive labelling
-        this.placeholder.replaceWith(this.iframe);
+        (this.canvas ?? this.placeholder).replaceWith(this.iframe);
+        this.canvas = null;
       }
-      await this.viewerCall("bind", { execution });
-    } else if (!this.canvas) {
+      this.iframe.src = this.viserUrl();
+    } else if (!this.canvas && !this.iframe) {
       this.canvas = el("canvas", { id: "replay-canvas", role: "img", "aria-label": "Top-down view of the candidate's replay" });
       this.placeholder.replaceWith(this.canvas);
     }
   }
 
   viserUrl() {
-    const url = new URL(this.viser.url, location.origin);
-    if (this.viser.url.startsWith("/")) return authUrl(url.pathname + url.search);
-    return url.toString();
+    const url = this.viser.url;
+    return url.startsWith("/") || url.startsWith(location.origin) ? authUrl(url) : url;
   }
 
   async viewerCall(action, body) {
-    if (!this.viser || !this.viser.url) return null;
-    const path = (this.viser.endpoints ?? {})[action];
-    if (!path) return null;
+    // The viewer endpoints (server/routes/viewer.py): play a candidate, then pause / resume / seek.
+    if (!this.viser || !this.viser.enabled || !this.current) return null;
+    const target = { execution_id: this.current.execution, view_key: this.viser.view_key };
     try {
-      return await post(path, { ...body, client: this.viser.client ?? null });
+      if (action === "show") return await post("/api/viewer/play", { ...target, step: body.step, segment: body.segment });
+      const control = { play: "resume", pause: "pause", seek: "seek" }[action];
+      if (!control) return null;
+      return await post("/api/viewer/control", { ...target, action: control, frame: body.frame ?? null });
     } catch (error) {
       console.warn(`viewer ${action}: ${error.message}`);
       return null;
@@ -86,6 +93,7 @@ export class Player {
     this.replay = null;
     this.current = null;
     this.frame = 0;
+    delete document.body.dataset.replay;
     this.scrub.max = 0;
     this.scrub.value = 0;
     this.scrub.disabled = true;
@@ -97,6 +105,12 @@ export class Player {
     const token = ++this.token;
     this.pause();
     this.current = { execution, step, segment };
+    // Until the new replay is here the controls act on nothing (never on the previous candidate's);
+    // a key pressed meanwhile cancels the automatic start.
+    this.replay = null;
+    this.autoplay = true;
+    delete document.body.dataset.replay;
+    this.frameLabel.textContent = "loading…";
     let replay = null;
     try {
       replay = await loadReplay();
@@ -110,11 +124,15 @@ export class Player {
     this.scrub.max = Math.max(0, replay.n_frames - 1);
     this.scrub.value = 0;
     this.scrub.disabled = replay.n_frames < 2;
+    document.body.dataset.replay = segment;
     await this.viewerCall("show", { execution, step, segment });
-    this.play();
+    if (token !== this.token) return;
+    this.show();
+    if (this.autoplay) this.play();
   }
 
   toggle() {
+    this.autoplay = false;
     if (this.playing) this.pause();
     else this.play();
   }
@@ -139,13 +157,16 @@ export class Player {
   }
 
   step(delta) {
+    this.autoplay = false;
     if (!this.replay) return;
     this.pause();
     this.seek(Math.round(this.frame) + delta);
   }
 
   seek(frame) {
+    this.autoplay = false;
     if (!this.replay) return;
+    this.pause();
     const last = this.replay.n_frames - 1;
     this.frame = Math.max(0, Math.min(last, frame === Infinity ? last : frame));
     this.viewerCall("seek", { ...this.current, frame: Math.round(this.frame) });

@@ -1,0 +1,85 @@
+"""The viser viewer: which URL a page embeds, binding clients to executions, replay playback."""
+
+from __future__ import annotations
+
+import secrets
+from typing import Annotated, Any
+
+from fastapi import APIRouter, HTTPException, Query, Request, status
+
+from db.models import Execution
+from server.deps import SessionDep, SettingsDep
+from server.errors import error_responses
+from server.schemas.viewer import BindRequest, ControlRequest, PlayRequest, ViewerInfo, ViewerResult
+from server.viewer.bridge import PATH_RE, view_path
+from server.viewer.proxy import proxy_path
+
+router = APIRouter(prefix="/viewer", tags=["viewer"])
+
+
+def _bridge(request: Request) -> Any:
+    viewer = getattr(getattr(request.app.state, "labeling", None), "viewer", None)
+    if viewer is None:
+        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, "the viser viewer is not running (KNOTLAB_VISER=0)")
+    return viewer
+
+
+@router.get("", summary="The viser URL to embed for an execution", response_model=ViewerInfo,
+            responses=error_responses(404, 422))
+def get_viewer(
+    request: Request,
+    settings: SettingsDep,
+    session: SessionDep,
+    execution: Annotated[int | None, Query(description="The execution the page shows.")] = None,
+    view: Annotated[str | None, Query(description="A key naming this page's view (default: a new random one).",
+                                      pattern=r"^[A-Za-z0-9_\-]{1,64}$")] = None,
+) -> ViewerInfo:
+    viewer = getattr(getattr(request.app.state, "labeling", None), "viewer", None)
+    if viewer is None:
+        return ViewerInfo(enabled=False, port=None, proxied=False, url=None, execution_id=execution, view_key=None,
+                          clients=[])
+    if execution is not None and session.get(Execution, execution) is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"execution {execution} not found")
+    key = view or secrets.token_urlsafe(9).replace("-", "_")
+    port = viewer.port
+    url: str | None
+    if execution is None:
+        url = f"http://127.0.0.1:{port}/" if not settings.proxy_viewer else None
+    elif settings.proxy_viewer:
+        url = str(request.base_url).rstrip("/") + proxy_path(settings, execution, key)
+    else:
+        url = f"http://127.0.0.1:{port}/?websocket=ws://127.0.0.1:{port}{view_path(execution, key)}"
+    assert execution is None or PATH_RE.match(view_path(execution, key))
+    return ViewerInfo(enabled=True, port=port, proxied=settings.proxy_viewer, url=url, execution_id=execution,
+                      view_key=key, clients=viewer.clients())
+
+
+@router.get("/clients", summary="Connected viser clients and what they show")
+def list_clients(request: Request) -> list[dict[str, Any]]:
+    return _bridge(request).clients()
+
+
+@router.post("/bind", summary="Show an execution in a viser client", response_model=ViewerResult,
+             responses=error_responses(404, 422))
+def bind(body: BindRequest, request: Request, session: SessionDep) -> ViewerResult:
+    if session.get(Execution, body.execution_id) is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"execution {body.execution_id} not found")
+    if not _bridge(request).bind(body.client_id, body.execution_id):
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no viser client {body.client_id} is connected")
+    return ViewerResult(n_clients=1)
+
+
+@router.post("/play", summary="Animate a candidate's replay (real speed) in the viewers of an execution",
+             response_model=ViewerResult, responses=error_responses(404, 409, 422))
+def play(body: PlayRequest, request: Request) -> ViewerResult:
+    n = _bridge(request).play(execution_id=body.execution_id, step=body.step, segment=body.segment,
+                              client_id=body.client_id, view_key=body.view_key)
+    return ViewerResult(n_clients=n)
+
+
+@router.post("/control", summary="Pause, resume or seek the replay", response_model=ViewerResult,
+             responses=error_responses(422))
+def control(body: ControlRequest, request: Request) -> ViewerResult:
+    n = _bridge(request).control(action=body.action, frame=body.frame, client_id=body.client_id,
+                                 view_key=body.view_key, execution_id=body.execution_id)
+    return ViewerResult(n_clients=n)

@@ -1,0 +1,312 @@
+"""One ``viser.ViserServer`` inside the app, with a scene per browser client bound to an execution.
+
+Binding. A page embeds viser with a websocket URL whose *path* names what it shows:
+``/knotlab/e/{execution_id}/{view_key}`` (viser's client takes its websocket URL from the
+``?websocket=`` parameter, or derives it from the page URL; viser's server accepts a websocket on
+any path). When a client connects, the bridge reads that path and draws the execution's current
+state into ``client.scene`` for that client only. ``view_key`` (chosen by the page, e.g. one per
+tab) lets the API address "the viewer of this tab" (play a replay there). After a server restart
+the page's viser client reconnects with the same path and is bound again. ``bind(client_id, ...)``
+rebinds a client explicitly.
+
+Playback. ``play`` loads a candidate's replay (rope nodes, gripper poses and openings, frame times)
+and animates it at real speed in the client's scene, interpolating between the stored frames; the
+client's GUI gets a frame slider (scrub: pauses) and play/pause buttons, which the API drives too.
+
+The connection path is read from viser's websocket server (``_live_connections``, private in viser
+1.1.1); ``connection_path`` is the one place that does it and ``tests/server/test_viewer.py`` checks
+that it still works.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import viser
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session, sessionmaker
+
+from core.sim.state import RopeState
+from db.models import Execution, Step
+from server.labeling import service
+from server.labeling.tasks import task_info
+from server.settings import Settings
+from server.viewer import scene as draw
+
+log = logging.getLogger(__name__)
+
+PATH_RE = re.compile(r"^/knotlab/e/(\d+)/([A-Za-z0-9_\-]{1,64})/?$")
+FPS = 30.0
+
+
+def view_path(execution_id: int, view_key: str) -> str:
+    return f"/knotlab/e/{execution_id}/{view_key}"
+
+
+def connection_path(server: viser.ViserServer, client_id: int) -> str | None:
+    """The URL path the client's websocket connected to, if viser lets us see it."""
+    websock = getattr(server, "_websock_server", None)
+    connection = getattr(websock, "_live_connections", {}).get(client_id)
+    request = getattr(connection, "request", None)
+    return getattr(request, "path", None)
+
+
+@dataclass
+class Player:
+    """A candidate replay animating in one client's scene."""
+
+    segment: str
+    step: int
+    times_t: np.ndarray
+    rope_tk3: np.ndarray
+    hmats_tg44: np.ndarray
+    opening_tg: np.ndarray
+    t: float = 0.0
+    playing: bool = True
+    speed: float = 1.0
+    handles: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def duration(self) -> float:
+        return float(self.times_t[-1])
+
+    def frame_index(self) -> int:
+        return int(np.clip(np.searchsorted(self.times_t, self.t, side="right") - 1, 0, len(self.times_t) - 1))
+
+
+@dataclass
+class ClientView:
+    client: viser.ClientHandle
+    execution_id: int | None = None
+    view_key: str | None = None
+    player: Player | None = None
+    gui: dict[str, Any] = field(default_factory=dict)
+    lock: threading.RLock = field(default_factory=threading.RLock)
+
+
+class ViewerBridge:
+    def __init__(self, server: viser.ViserServer, session_factory: sessionmaker[Session]) -> None:
+        self.server = server
+        self.session_factory = session_factory
+        self._views: dict[int, ClientView] = {}
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        server.scene.set_up_direction("+z")
+        draw.draw_table(server.scene)  # shared by every client
+        server.on_client_connect(self._connected)
+        server.on_client_disconnect(self._disconnected)
+        self._animator = threading.Thread(target=self._animate, name="viser-animator", daemon=True)
+        self._animator.start()
+
+    @classmethod
+    def start(cls, *, settings: Settings, session_factory: sessionmaker[Session]) -> ViewerBridge:
+        server = viser.ViserServer(host="127.0.0.1", port=settings.viser_port, label="knotlab", verbose=False)
+        bridge = cls(server, session_factory)
+        log.info("viser viewer on http://127.0.0.1:%d", bridge.port)
+        return bridge
+
+    @property
+    def port(self) -> int:
+        return self.server.get_port()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._animator.join(2)
+        self.server.stop()
+
+    # -- clients ----------------------------------------------------------------------------------
+
+    def _connected(self, client: viser.ClientHandle) -> None:
+        view = ClientView(client)
+        with self._lock:
+            self._views[client.client_id] = view
+        path = connection_path(self.server, client.client_id)
+        match = PATH_RE.match(path or "")
+        if match:
+            self.bind(client.client_id, int(match.group(1)), view_key=match.group(2))
+
+    def _disconnected(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            self._views.pop(client.client_id, None)
+
+    def clients(self) -> list[dict[str, Any]]:
+        with self._lock:
+            views = list(self._views.values())
+        return [{"client_id": v.client.client_id, "execution_id": v.execution_id, "view_key": v.view_key,
+                 "playing": None if v.player is None else {"segment": v.player.segment, "step": v.player.step,
+                                                          "t": v.player.t, "playing": v.player.playing}}
+                for v in views]
+
+    def _targets(self, *, client_id: int | None = None, view_key: str | None = None,
+                 execution_id: int | None = None) -> list[ClientView]:
+        with self._lock:
+            views = list(self._views.values())
+        if client_id is not None:
+            views = [v for v in views if v.client.client_id == client_id]
+        if view_key is not None:
+            views = [v for v in views if v.view_key == view_key]
+        if execution_id is not None:
+            views = [v for v in views if v.execution_id == execution_id]
+        return views
+
+    def bind(self, client_id: int, execution_id: int, *, view_key: str | None = None) -> bool:
+        """Show ``execution_id``'s current state to that client; False if no such client."""
+        views = self._targets(client_id=client_id)
+        if not views:
+            return False
+        view = views[0]
+        with view.lock:
+            view.execution_id = execution_id
+            if view_key is not None:
+                view.view_key = view_key
+            view.player = None
+        self._redraw(view)
+        return True
+
+    def execution_changed(self, execution_id: int) -> None:
+        for view in self._targets(execution_id=execution_id):
+            with view.lock:
+                view.player = None
+            self._redraw(view)
+
+    def _redraw(self, view: ClientView) -> None:
+        try:
+            state = self._current_state(view.execution_id) if view.execution_id is not None else None
+            with view.lock:
+                scene = view.client.scene
+                scene.reset()
+                self._clear_gui(view)
+                if state is None:
+                    return
+                nodes, cloud, radius = state
+                with view.client.atomic():
+                    draw.draw_state(scene, nodes_k3=nodes, cloud_n3=cloud, radius=radius)
+        except Exception:  # noqa: BLE001 - a broken viewer must never break a labeling request
+            log.exception("could not draw execution %s for viser client %s", view.execution_id,
+                          view.client.client_id)
+
+    def _current_state(self, execution_id: int) -> tuple[np.ndarray, np.ndarray, float] | None:
+        with self.session_factory() as session:
+            task = session.scalar(select(Execution.task).where(Execution.id == execution_id))
+            if task is None:
+                return None
+            last = session.scalar(select(func.max(Step.index)).where(Step.execution_id == execution_id))
+            row = session.execute(select(Step.state, Step.cloud_xyz).where(
+                Step.execution_id == execution_id, Step.index == last)).one_or_none()
+        if row is None:
+            return None
+        rope = task_info(task).rope
+        nodes = RopeState.from_array(row[0], link_length=rope.link_length).nodes()
+        return nodes, np.asarray(row[1]), rope.radius
+
+    # -- playback ---------------------------------------------------------------------------------
+
+    def play(self, *, execution_id: int, step: int, segment: str, client_id: int | None = None,
+             view_key: str | None = None) -> int:
+        """Animate a candidate's replay on the matching clients (by default: all showing the execution).
+        Returns the number of clients; HTTPException (404/409) if there is no replay."""
+        with self.session_factory() as session:
+            replay = service.replay(session, execution_id, step, segment)
+            task = session.scalar(select(Execution.task).where(Execution.id == execution_id))
+        radius = task_info(task).rope.radius if task else 0.005
+        views = self._targets(client_id=client_id, view_key=view_key,
+                              execution_id=execution_id if client_id is None and view_key is None else None)
+        for view in views:
+            player = Player(segment=segment, step=step, times_t=np.asarray(replay["time"], np.float64),
+                            rope_tk3=np.asarray(replay["rope"], np.float64),
+                            hmats_tg44=np.asarray(replay["gripper_hmats"], np.float64),
+                            opening_tg=np.asarray(replay["opening"], np.float64))
+            with view.lock:
+                view.execution_id = execution_id
+                scene = view.client.scene
+                scene.reset()
+                self._clear_gui(view)
+                with view.client.atomic():
+                    player.handles = draw.draw_state(scene, nodes_k3=player.rope_tk3[0], cloud_n3=None,
+                                                     radius=radius)
+                    player.handles["grippers"] = draw.draw_grippers(scene, hmats_g44=player.hmats_tg44[0],
+                                                                    opening_g=player.opening_tg[0])
+                self._add_player_gui(view, player)
+                view.player = player
+        return len(views)
+
+    def control(self, *, action: str, frame: int | None = None, client_id: int | None = None,
+                view_key: str | None = None, execution_id: int | None = None) -> int:
+        """pause / resume / seek (to ``frame``) the players of the matching clients."""
+        n = 0
+        for view in self._targets(client_id=client_id, view_key=view_key, execution_id=execution_id):
+            with view.lock:
+                player = view.player
+                if player is None:
+                    continue
+                if action == "pause":
+                    player.playing = False
+                elif action == "resume":
+                    if player.t >= player.duration:
+                        player.t = 0.0
+                    player.playing = True
+                elif action == "seek" and frame is not None:
+                    player.playing = False
+                    player.t = float(player.times_t[int(np.clip(frame, 0, len(player.times_t) - 1))])
+                self._show_frame(view, player)
+                n += 1
+        return n
+
+    def _clear_gui(self, view: ClientView) -> None:
+        for handle in view.gui.values():
+            handle.remove()
+        view.gui.clear()
+
+    def _add_player_gui(self, view: ClientView, player: Player) -> None:
+        gui = view.client.gui
+        n = len(player.times_t)
+        slider = gui.add_slider("Frame", min=0, max=max(n - 1, 1), step=1, initial_value=0)
+        play = gui.add_button("Play / pause")
+        view.gui = {"slider": slider, "play": play, "label": gui.add_markdown(f"**{player.segment}**, step "
+                                                                               f"{player.step}")}
+        client_id = view.client.client_id
+
+        @slider.on_update
+        def _(event: Any) -> None:
+            if getattr(event, "client", None) is None:
+                return  # our own update from the animation
+            self.control(action="seek", frame=int(slider.value), client_id=client_id)
+
+        @play.on_click
+        def _(event: Any) -> None:
+            self.control(action="pause" if player.playing else "resume", client_id=client_id)
+
+    def _show_frame(self, view: ClientView, player: Player) -> None:
+        rope = draw.interpolate(player.times_t, player.rope_tk3, player.t)
+        hmats = draw.interpolate(player.times_t, player.hmats_tg44, player.t)
+        opening = draw.interpolate(player.times_t, player.opening_tg, player.t)
+        with view.client.atomic():
+            player.handles["rope"].points = rope.astype(np.float32)
+            draw.set_grippers(player.handles["grippers"], hmats_g44=hmats, opening_g=opening)
+            slider = view.gui.get("slider")
+            if slider is not None and int(slider.value) != player.frame_index():
+                slider.value = player.frame_index()
+
+    def _animate(self) -> None:
+        last = time.monotonic()
+        while not self._stop.wait(1.0 / FPS):
+            now = time.monotonic()
+            dt, last = now - last, now
+            for view in self._targets():
+                with view.lock:
+                    player = view.player
+                    if player is None or not player.playing:
+                        continue
+                    player.t = min(player.t + dt * player.speed, player.duration)
+                    if player.t >= player.duration:
+                        player.playing = False
+                    try:
+                        self._show_frame(view, player)
+                    except Exception:  # noqa: BLE001 - e.g. the client disconnected meanwhile
+                        log.debug("viser frame update failed", exc_info=True)

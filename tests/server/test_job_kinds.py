@@ -1,0 +1,199 @@
+"""The learning job kinds (train, evaluate, auto_label) through the API, with the real worker and
+job processes, on the four-segment overhand library of tests/core/tiny_library.py."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+from sqlalchemy import func, select
+
+from db.models import (
+    EvaluationEpisode,
+    EvaluationRun,
+    Execution,
+    ExecutionSource,
+    ExecutionStatus,
+    FailureState,
+    Job,
+    Step,
+    TrainedModel,
+)
+from server.jobs.kinds import start_seeds
+from tests.core.tiny_library import tiny_library_path  # noqa: F401  (session fixture)
+from tests.server.conftest import ClientFactory, wait_for_job
+
+FINISHED = {"succeeded", "failed", "cancelled", "interrupted"}
+SEGMENTS = [f"demo0-seg{i:02d}" for i in range(4)]
+
+
+def _submit(client: TestClient, kind: str, **params: Any) -> dict[str, Any]:
+    response = client.post("/api/jobs", json={"kind": kind, "params": params}, headers={"X-Knotlab-Labeler": "alice"})
+    assert response.status_code == 201, response.text
+    return response.json()
+
+
+def _app(make_client: ClientFactory, library: Path | None = None) -> TestClient:
+    settings: dict[str, Any] = {"auto_simulate": 0, "viser_enabled": False, "sim_workers": 1}
+    if library is not None:
+        settings["library_paths"] = (("overhand", str(library)),)
+    client = make_client(**settings)
+    assert client.post("/api/labelers", json={"name": "alice"}).status_code == 201
+    return client
+
+
+def test_kinds_are_listed_and_bad_params_are_refused(make_client: ClientFactory) -> None:
+    client = _app(make_client)
+    kinds = {k["name"]: k for k in client.get("/api/jobs/kinds").json()}
+    assert {"train", "evaluate", "auto_label"} <= set(kinds)
+    assert kinds["train"]["params_schema"]["properties"]["source"]["enum"] == ["all", "human", "oracle"]
+    cases = [
+        ("train", {}, "task: Field required"),
+        ("train", {"task": "granny"}, "unknown task 'granny'"),
+        ("train", {"task": "overhand", "features": "colour"}, "features"),
+        ("train", {"task": "overhand", "C": 0}, "C"),
+        ("train", {"task": "overhand", "source": "robot"}, "source"),
+        ("train", {"task": "overhand", "typo": 1}, "Extra inputs"),
+        ("evaluate", {"task": "overhand", "n": 0}, "n"),
+        ("evaluate", {"task": "overhand", "n": 101}, "n"),
+        ("evaluate", {"task": "overhand", "states": "test"}, "states"),
+        ("evaluate", {"task": "overhand", "policy": "random"}, "policy"),
+        ("evaluate", {"task": "overhand", "model_id": 1, "model_from_job_id": 2}, "not both"),
+        ("auto_label", {"task": "overhand"}, "n: Field required"),
+        ("auto_label", {"task": "overhand", "n": 201}, "n"),
+        ("auto_label", {"task": "overhand", "n": 1, "seed": 1000}, "evaluation and holdout"),
+    ]
+    for kind, params, message in cases:
+        body = {"kind": kind, "params": params}
+        response = client.post("/api/jobs", json=body, headers={"X-Knotlab-Labeler": "alice"})
+        assert response.status_code == 422, (kind, params, response.text)
+        detail = response.json()["detail"]
+        assert f"invalid params for job kind '{kind}'" in detail and message in detail, (kind, params, detail)
+    with client.app.state.session_factory() as session:
+        assert session.scalar(select(func.count()).select_from(Job)) == 0
+    # The retraining contract: train {"task"}; evaluate {"task", "model_from_job_id"}.
+    train = _submit(client, "train", task="overhand")
+    assert train["params"]["C"] == 100.0 and train["params"]["features"] == "bias_cost"
+    evaluate = client.post("/api/jobs", json={"kind": "evaluate", "params": {"task": "overhand",
+                                              "model_from_job_id": train["id"]}, "after_job_id": train["id"]},
+                           headers={"X-Knotlab-Labeler": "alice"})
+    assert evaluate.status_code == 201 and evaluate.json()["params"]["states"] == "holdout"
+    # A seedless auto_label gets its seed when enqueued, so that a rerun labels the same starts.
+    label = _submit(client, "auto_label", task="overhand", n=1)
+    assert isinstance(label["params"]["seed"], int)
+    assert client.post(f"/api/jobs/{label['id']}/cancel", headers={"X-Knotlab-Labeler": "alice"}).status_code == 200
+
+    # No labels: train fails with a clear message, and its evaluate job is cancelled.
+    failed = wait_for_job(client, train["id"], FINISHED, timeout=60)
+    assert failed["status"] == "failed", failed
+    assert failed["message"] == "failed: JobError: no complete overhand executions to train on: label some first"
+    assert wait_for_job(client, evaluate.json()["id"], FINISHED)["status"] == "cancelled"
+
+
+def test_start_seeds_avoid_the_benchmark_sets() -> None:
+    from core.tasks import EVAL_SEED, HOLDOUT_SEED, SET_SIZE, draw_seeds
+
+    seeds = start_seeds(3000, 50)
+    assert len(seeds) == len(set(seeds)) == 50 and all(0 <= s < 2**31 for s in seeds)
+    assert seeds[:10] == start_seeds(3000, 10)  # state i depends only on (seed, i)
+    assert not set(seeds) & (set(draw_seeds(EVAL_SEED, SET_SIZE)) | set(draw_seeds(HOLDOUT_SEED, SET_SIZE)))
+    assert set(start_seeds(3001, 50)).isdisjoint(seeds)
+
+
+def test_auto_label_then_train_then_evaluate(make_client: ClientFactory, tiny_library_path: Path) -> None:  # noqa: F811
+    client = _app(make_client, tiny_library_path)
+    factory = client.app.state.session_factory
+    t0 = time.monotonic()
+    job = _submit(client, "auto_label", task="overhand", n=1, start="library", start_segment=SEGMENTS[1],
+                  n_candidates=4, max_simulations=8,
+                  workers=1)
+    done = wait_for_job(client, job["id"], FINISHED, timeout=300)
+    assert done["status"] == "succeeded", (done["message"], done["error"])
+    label_seconds = time.monotonic() - t0
+    result = done["result"]
+    assert result["complete"] == 1 and result["failed"] == 0 and len(result["execution_ids"]) == 1
+    assert done["progress"] == 1.0 and done["message"] == "1/1 executions labelled, 1 reached the knot"
+    with factory() as session:
+        execution = session.get_one(Execution, result["execution_ids"][0])
+        assert execution.source == ExecutionSource.ORACLE and execution.status == ExecutionStatus.COMPLETE
+        assert execution.labeler.name == "oracle" and execution.job_id == job["id"]
+        assert execution.knot_type == "overhand" and execution.library.path == str(tiny_library_path.resolve())
+        steps = execution.steps
+        committed = [s for s in steps if s.action is not None]
+        # From seg01's start the recording is replayed until the overhand appears (after seg02).
+        assert [s.action for s in committed] == SEGMENTS[1:3]
+        assert [s.result_is_knot for s in committed] == [False, True]
+        assert steps[-1].action is None and len(steps) == len(committed) + 1  # the knot state
+        assert np.array_equal(execution.initial_state, steps[0].state)
+        for step, after in zip(committed, steps[1:], strict=True):
+            chosen = {c.segment_name: c for c in step.candidates}[step.action]
+            assert chosen.sim_status == "done" and chosen.failure_cause is None
+            assert np.array_equal(chosen.outcome_state, after.state)
+            assert step.cloud_xyz.shape[1] == 3 and step.committed_at is not None
+        assert committed[-1].candidates[0].knot_type == "overhand"
+        assert session.scalar(select(func.count()).select_from(FailureState)) == result["failure_states"]
+
+    t1 = time.monotonic()
+    train = _submit(client, "train", task="overhand")
+    done = wait_for_job(client, train["id"], FINISHED, timeout=300)
+    assert done["status"] == "succeeded", (done["message"], done["error"])
+    train_seconds = time.monotonic() - t1
+    result = done["result"]
+    assert result["n_executions"] == 1 and result["n_states"] == 2 and result["fit"]["status"] == "optimal"
+    with factory() as session:
+        model = session.get_one(TrainedModel, result["model_id"])
+        assert model.task == "overhand" and model.feature_set == "bias_cost" and (model.C, model.D) == (100.0, 1.0)
+        assert model.label_snapshot["execution_ids"] == [execution.id] and model.job_id == train["id"]
+        assert model.n_labelled_steps == 2 and model.library_id == execution.library_id
+        qmodel = model.parameters["qmodel"]
+        assert np.allclose(qmodel["weights_m"], model.weights) and qmodel["provenance"]["features"]
+    # Only human labels: there are none.
+    human = wait_for_job(client, _submit(client, "train", task="overhand", source="human")["id"], FINISHED, timeout=60)
+    assert human["status"] == "failed" and "no complete human-labelled overhand executions" in human["message"]
+
+    t2 = time.monotonic()
+    evaluate = _submit(client, "evaluate", task="overhand", model_from_job_id=train["id"], states="seed:5", n=1,
+                       workers=1)
+    done = wait_for_job(client, evaluate["id"], FINISHED, timeout=600)
+    assert done["status"] == "succeeded", (done["message"], done["error"])
+    evaluate_seconds = time.monotonic() - t2
+    result = done["result"]
+    with factory() as session:
+        run = session.get_one(EvaluationRun, result["evaluation_id"])
+        assert run.policy == "reactive" and run.model_id == model.id and run.state_set == "seed:5"
+        assert run.n_episodes == 1 and run.job_id == evaluate["id"]
+        assert run.success_rate == result["success_rate"] == run.n_success
+        assert [run.wilson_low, run.wilson_high] == result["interval"] and run.wilson_low < run.wilson_high
+        (episode,) = session.scalars(select(EvaluationEpisode).where(EvaluationEpisode.run_id == run.id)).all()
+        assert episode.index == 0 and 1 <= episode.n_actions <= 5 and episode.wall_time_seconds > 0
+        assert episode.success == (episode.failure_cause is None)
+        assert len(result["episode_actions"]["0"]) == episode.n_actions
+        assert session.scalar(select(func.count()).select_from(Step)) == 3  # evaluation writes no labels
+    print(f"auto_label {label_seconds:.0f} s, train {train_seconds:.0f} s, evaluate {evaluate_seconds:.0f} s")
+
+
+def test_cancel_evaluate_in_a_process_pool(make_client: ClientFactory, tiny_library_path: Path) -> None:  # noqa: F811
+    client = _app(make_client, tiny_library_path)
+    job = _submit(client, "evaluate", task="overhand", policy="nn", states="seed:7", n=2, workers=2)
+    deadline = time.monotonic() + 300
+    while True:  # wait until the episodes run in the pool
+        current = client.get(f"/api/jobs/{job['id']}").json()
+        if (current["message"] or "").startswith("nn on 2 seed:7 states (2 processes)"):
+            break
+        assert current["status"] not in FINISHED and time.monotonic() < deadline, current
+        time.sleep(0.2)
+    time.sleep(2.0)  # the pool's processes have started
+    start = time.monotonic()
+    assert client.post(f"/api/jobs/{job['id']}/cancel", headers={"X-Knotlab-Labeler": "alice"}).status_code == 200
+    done = wait_for_job(client, job["id"], FINISHED, timeout=30)
+    assert done["status"] == "cancelled" and done["message"] == "cancelled", done
+    assert time.monotonic() - start < 8  # cooperatively, well before the 10 s grace period
+    with client.app.state.session_factory() as session:
+        assert session.scalar(select(func.count()).select_from(EvaluationRun)) == 0
+
+
+pytestmark = pytest.mark.timeout(900)
