@@ -69,7 +69,8 @@ def bench_rope(n_links: int, sim: SimParams, *, quick: bool) -> None:
         d = res.diagnostics
         print(f"{n_links:3d} links | rest {n_rest / rest_cpu:5.0f} steps/s | dragged: stepSimulation "
               f"{res.n_steps / step_cpu:5.0f} steps/s, whole execute {res.n_steps / total_cpu:5.0f} steps/s "
-              f"= {res.n_steps * sim.dt / total_cpu:4.2f} simulated s per CPU s | gap {d.max_joint_gap * 1000:4.2f} mm, "
+              f"= {res.n_steps * sim.dt / total_cpu:4.2f} simulated s per CPU s | "
+              f"gap {d.max_joint_gap * 1000:4.2f} mm, "
               f"penetration {d.max_penetration * 1000:4.2f} mm | rebuild {rebuild * 1000:5.1f} ms")
 
 
@@ -140,7 +141,8 @@ def bench_settle(sim: SimParams) -> None:
         w.reset(lifted)
         dropped = w.settle()
         print(f"settle: fresh straight rope {fresh} steps, dropped from 5 cm {dropped} steps "
-              f"(tolerance {sim.settle_tolerance * 1000:.0f} mm over {sim.settle_window} steps, cap {sim.settle_max_steps})")
+              f"(tolerance {sim.settle_tolerance * 1000:.0f} mm over {sim.settle_window} steps, "
+              f"cap {sim.settle_max_steps})")
 
 
 def main() -> None:

@@ -8,7 +8,8 @@ Run it with ``knotlab serve`` or ``uvicorn --factory server.app:create_app`` (se
 ``KNOTLAB_*`` environment variables, see ``server.settings``).
 
 Resources live on ``app.state`` (``settings``, ``engine``, ``session_factory``, ``worker``) and are
-reached through ``server.deps``. The viser bridge and the candidate-simulation pool join the
+reached through ``server.deps``; ``app.state.labeling`` (``server.labeling.service.LabelingContext``)
+holds the libraries, the candidate-simulation pool, the event broker and the viser bridge, which join the
 lifespan the same way (start after the worker, stop before it).
 """
 

@@ -82,13 +82,23 @@ def visible_points(points_k3: np.ndarray, *, pixel: float, table_top: float, cle
     pts = pts[pts[:, 2] > table_top + clearance]
     if len(pts) == 0:
         return pts.reshape(0, 3)
-    cell_k2 = np.floor(pts[:, :2] / pixel).astype(np.int64)
+    cell = _cell_keys(np.floor(pts[:, :2] / pixel).astype(np.int64))
     # sort by cell, then by descending z: the first row of each cell is its highest point
-    order = np.lexsort((-pts[:, 2], cell_k2[:, 1], cell_k2[:, 0]))
-    cell_sorted = cell_k2[order]
+    order = np.lexsort((-pts[:, 2], cell))
+    cell_sorted = cell[order]
     first = np.ones(len(order), dtype=bool)
-    first[1:] = np.any(cell_sorted[1:] != cell_sorted[:-1], axis=1)
+    first[1:] = cell_sorted[1:] != cell_sorted[:-1]
     return pts[order[first]]
+
+
+def _cell_keys(idx_kd: np.ndarray) -> np.ndarray:
+    """One int64 per row of integer cell indices (K, D), ordered like the rows lexicographically."""
+    lo = idx_kd.min(axis=0)
+    span = idx_kd.max(axis=0) - lo + 1
+    key = np.zeros(len(idx_kd), dtype=np.int64)
+    for d in range(idx_kd.shape[1]):
+        key = key * span[d] + (idx_kd[:, d] - lo[d])
+    return key
 
 
 def voxel_downsample(points_k3: np.ndarray, voxel: float) -> np.ndarray:
@@ -101,11 +111,9 @@ def voxel_downsample(points_k3: np.ndarray, voxel: float) -> np.ndarray:
         raise ValueError(f"voxel must be positive, got {voxel}")
     if len(pts) == 0:
         return pts.reshape(0, 3)
-    keys = np.floor(pts / voxel).astype(np.int64)
-    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
-    inverse = inverse.reshape(-1)
-    sums = np.zeros((len(counts), 3))
-    np.add.at(sums, inverse, pts)
+    keys = _cell_keys(np.floor(pts / voxel).astype(np.int64))
+    _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
+    sums = np.stack([np.bincount(inverse, weights=pts[:, d], minlength=len(counts)) for d in range(3)], axis=1)
     return sums / counts[:, None]
 
 

@@ -94,7 +94,8 @@ def quat_z_axis(quat_k4: np.ndarray) -> np.ndarray:
     return np.stack([2 * (x * z + y * w), 2 * (y * z - x * w), 1 - 2 * (x * x + y * y)], axis=1)
 
 
-def capsule_ends(position_l3: np.ndarray, quaternion_l4: np.ndarray, link_length: float) -> tuple[np.ndarray, np.ndarray]:
+def capsule_ends(position_l3: np.ndarray, quaternion_l4: np.ndarray,
+                 link_length: float) -> tuple[np.ndarray, np.ndarray]:
     """Start and end points (L, 3) each of the capsules' axis segments (unit quaternions)."""
     pos = _check("position_l3", position_l3, (3,))
     half = 0.5 * link_length * quat_z_axis(quaternion_l4)

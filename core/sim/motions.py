@@ -238,9 +238,11 @@ class MotionPlan:
                   limits: MotionLimits | None = None) -> MotionPlan:
         """Both grippers start together; the phase lasts until the slower one has arrived."""
         lim = self.limits if limits is None else limits
-        paths = {g: gripper_path(self._current[g], wps, lim) for g, wps in (("l", l), ("r", r))}
+        moves: dict[GripperName, Sequence[Waypoint]] = {"l": l, "r": r}
+        paths = {g: gripper_path(self._current[g], moves[g], lim) for g in GRIPPERS}
         n = max(len(paths["l"][1]), len(paths["r"][1]))
-        for g, wps in (("l", l), ("r", r)):
+        for g in GRIPPERS:
+            wps = moves[g]
             h, o = paths[g]
             if len(o) < n:  # hold the last pose
                 last_h = h[-1:] if len(o) else self._current[g].hmat[None]
@@ -270,7 +272,9 @@ def concatenate(trajs: Sequence[BimanualTrajectory]) -> BimanualTrajectory:
     """Trajectories played one after the other."""
     if not trajs:
         raise ValueError("nothing to concatenate")
-    return BimanualTrajectory(
-        GripperTrajectory(np.concatenate([t.l.hmat_t44 for t in trajs]), np.concatenate([t.l.opening_t for t in trajs])),
-        GripperTrajectory(np.concatenate([t.r.hmat_t44 for t in trajs]), np.concatenate([t.r.opening_t for t in trajs])),
-    )
+    parts = {
+        g: GripperTrajectory(np.concatenate([t.gripper(g).hmat_t44 for t in trajs]),
+                             np.concatenate([t.gripper(g).opening_t for t in trajs]))
+        for g in GRIPPERS
+    }
+    return BimanualTrajectory(parts["l"], parts["r"])

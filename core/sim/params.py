@@ -3,19 +3,30 @@
 Units: metres, kilograms, seconds, newtons. Index letters used elsewhere in ``core.sim``: l = capsule
 (link), n = rope node (l + 1 of them), f = recorded frame, t = trajectory frame.
 
-Choices (measured on the 2-core development machine with pybullet 3.2.7, see benchmarks/sim_speed.py
-and the issue note):
+Choices (measured on the shared 2-core machine with pybullet 3.2.7; benchmarks/sim_speed.py and the
+report of the rope-world issue have the figures):
 
 * Capsules are separate *multibody bases* (``createMultiBody`` without maximal coordinates). Only
   multibody constraints honour ``maxForce``: for rigid bodies (``useMaximalCoordinates=True``)
   pybullet 3.2.7 ignores ``changeConstraint(maxForce=...)`` (the line is commented out in
-  PhysicsServerCommandProcessor), so a force-limited ``JOINT_FIXED`` -- our bending/twist stiffness
-  -- would be a rigid weld there, and grasps could not be force-limited either.
-* Joint stretch under tension is a convergence problem of the projected Gauss-Seidel solver on a
-  long chain (it does not depend on mass: the gap scales with tension / rope weight). Raising the
-  joint ERP from 0.2 to 0.8 and giving joints extra inner solver iterations
-  (``numNonContactInnerIterations``) removes most of it at a fraction of the cost of more outer
-  iterations, which would also re-solve all contacts.
+  PhysicsServerCommandProcessor), so the force-limited ``JOINT_FIXED`` that gives bending and twist
+  resistance would be a rigid weld there, and grasps could not be force-limited either.
+* Bending is *plastic* by default: every trajectory frame the bending constraints adopt the current
+  bend as their rest pose, so within a frame a joint resists a change of bend with up to
+  ``bend_max_force`` N*m and keeps no memory of being straight. With a rest shape that is always
+  straight (``bend_model="elastic"``), loops laid on the table spring open unless the torque is so
+  small that ropes fold at single joints; real ropes keep their loops. 1.5 mN*m lets about 6 cm of
+  rope stick out horizontally before it droops (sqrt(2 M / weight per metre)).
+* A rope on a table rolls sideways by itself without rolling friction (solver asymmetry; ~7 cm/s
+  measured), hence ``rolling_friction``.
+* Joint stretch under tension is a convergence problem of projected Gauss-Seidel on a long chain (it
+  does not depend on mass: the gap scales with tension / rope weight); a joint ERP of 0.8 instead of
+  0.2 removes most of it for free, extra joint sweeps (``numNonContactInnerIterations``) help more.
+  Penetration between strands pulled into each other needs contact iterations, which are the
+  expensive part, so ``SimParams`` uses few iterations in general and many only in *contact mode*:
+  while a gripper holds the rope and the rope touches itself or is pulled hard. The grasp force is
+  limited (``GripperParams.max_force``): a rope pulled harder slips out of the gripper instead of
+  being stretched or drawn through itself.
 """
 
 from __future__ import annotations
@@ -34,9 +45,11 @@ class RopeParams:
 
     Neighbouring capsules share their end points (the caps overlap there) and do not collide with each
     other; every other pair does. ``bend_max_force`` is the ``maxForce`` of the per-joint
-    ``JOINT_FIXED`` constraint that holds neighbours straight: it acts like a very stiff spring whose
-    torque saturates at about ``bend_max_force`` N*m, i.e. a rope that holds its shape against small
-    loads and bends plastically under larger ones. It also resists twist.
+    ``JOINT_FIXED`` constraint that resists bending and twist: with ``bend_model="plastic"`` it holds
+    the bend the rope had at the start of the current trajectory frame (so a bend that yields stays),
+    with ``"elastic"`` it pulls towards straight; either way with a torque of at most about
+    ``bend_max_force`` N*m. ``friction`` and ``rolling_friction`` are per body; Bullet multiplies the
+    two bodies' friction coefficients (rope-rope 0.64 and rope-table 0.64 with the defaults).
     """
 
     n_links: int = 70

@@ -140,7 +140,10 @@ def tighten(nodes_n3: np.ndarray, *, pull: float = 0.15) -> BimanualTrajectory:
     nodes = np.asarray(nodes_n3, float)
     knot_centre = nodes[len(nodes) // 4 :].mean(axis=0)
     kl, kr = 2, len(nodes) - 3
-    ends = {"l": (kl, nodes[kl] - nodes[kl + 6]), "r": (kr, nodes[kr] - knot_centre)}
+    ends: dict[GripperName, tuple[int, np.ndarray]] = {
+        "l": (kl, nodes[kl] - nodes[kl + 6]),
+        "r": (kr, nodes[kr] - knot_centre),
+    }
     grips: dict[GripperName, list[Waypoint]] = {}
     pulls: dict[GripperName, list[Waypoint]] = {}
     approach: dict[GripperName, list[Waypoint]] = {}

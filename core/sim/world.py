@@ -8,7 +8,11 @@ Design (see core/sim/params.py for the measured reasons):
   so several worlds in one process do not interfere.
 * The rope is ``n_links`` capsule multibody bases (local z = capsule axis) joined by a
   ``JOINT_POINT2POINT`` at each shared end point plus a force-limited ``JOINT_FIXED`` (bending and
-  twist stiffness; rest shape straight). Neighbours do not collide, all other pairs do.
+  twist resistance). For the default plastic rope its rest pose is re-set to the current bend every
+  ``sim.substeps`` physics steps (at trajectory frame boundaries; in ``execute`` with the poses read
+  for the diagnostics anyway). Neighbours do not collide, all other pairs do.
+* Solver settings switch per frame between the cheap default and "contact mode" (many iterations)
+  when a gripper holds the rope and the rope touches itself or is pulled hard (see ``SimParams``).
 * Grippers are kinematic tool frames without collision geometry: they never push the rope, they only
   hold it. Closing attaches every capsule whose centre or an end point lies between the fingers with
   a force-limited ``JOINT_FIXED`` constraint to the world whose target follows the gripper; opening
@@ -21,6 +25,7 @@ Design (see core/sim/params.py for the measured reasons):
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from dataclasses import dataclass
@@ -51,7 +56,7 @@ from core.sim.params import (
 )
 from core.sim.result import Diagnostics, ExecutionResult, GraspEvent, SlipEvent
 from core.sim.state import RopeState, state_from_nodes, straight_nodes
-from core.trajectory import GRIPPER_OPEN, GRIPPER_THRESHOLD, GRIPPERS, BimanualTrajectory, GripperName
+from core.trajectory import GRIPPER_OPEN, GRIPPER_THRESHOLD, GRIPPERS, BimanualTrajectory
 
 _EXPLODED_RADIUS = 10.0
 
@@ -92,6 +97,9 @@ class RopeWorld:
             raise RuntimeError("could not connect to a PyBullet DIRECT server")
         self._closed = False
         self._bodies: list[int] = []
+        self._bends: list[int] = []
+        self._steps_since_build = 0
+        self._contact_mode = False
         self._table_body = -1
         self.last_rebuild_seconds = 0.0
         if state is None:
@@ -125,10 +133,8 @@ class RopeWorld:
     def close(self) -> None:
         if not self._closed:
             self._closed = True
-            try:
+            with contextlib.suppress(p.error):  # already gone (e.g. at interpreter shutdown)
                 p.disconnect(physicsClientId=self._cid)
-            except p.error:  # already gone (e.g. at interpreter shutdown)
-                pass
 
     def __enter__(self) -> RopeWorld:
         return self
@@ -137,10 +143,8 @@ class RopeWorld:
         self.close()
 
     def __del__(self) -> None:
-        try:
+        with contextlib.suppress(Exception):  # never raise from a finaliser
             self.close()
-        except Exception:  # noqa: BLE001 - never raise from a finaliser
-            pass
 
     def _check_open(self) -> None:
         if self._closed:

@@ -24,6 +24,7 @@ FAST_JOBS = {
     "job_poll_seconds": 0.05,
     "job_progress_seconds": 0.05,
     "job_cancel_grace_seconds": 10.0,  # cooperative cancellation must win even on a loaded machine
+    "viser_port": 0,  # any free port: tests run in parallel with other servers
 }
 
 ClientFactory = Callable[..., TestClient]

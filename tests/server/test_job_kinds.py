@@ -104,6 +104,7 @@ def test_start_seeds_avoid_the_benchmark_sets() -> None:
     assert set(start_seeds(3001, 50)).isdisjoint(seeds)
 
 
+@pytest.mark.slow  # ~2 min: builds the library (~40 s), labels, trains, evaluates one episode
 def test_auto_label_then_train_then_evaluate(make_client: ClientFactory, tiny_library_path: Path) -> None:  # noqa: F811
     client = _app(make_client, tiny_library_path)
     factory = client.app.state.session_factory
@@ -176,6 +177,7 @@ def test_auto_label_then_train_then_evaluate(make_client: ClientFactory, tiny_li
     print(f"auto_label {label_seconds:.0f} s, train {train_seconds:.0f} s, evaluate {evaluate_seconds:.0f} s")
 
 
+@pytest.mark.slow  # ~40 s, mostly the library and spawned processes starting
 def test_cancel_evaluate_in_a_process_pool(make_client: ClientFactory, tiny_library_path: Path) -> None:  # noqa: F811
     client = _app(make_client, tiny_library_path)
     job = _submit(client, "evaluate", task="overhand", policy="nn", states="seed:7", n=2, workers=2)

@@ -57,11 +57,12 @@ def test_milestones_enqueue_train_then_evaluate_once(client: TestClient) -> None
     assert done["result"]["evaluated_model"] == 1000 + train_id
 
 
-def test_without_the_kinds_nothing_is_enqueued(client: TestClient) -> None:
+def test_unregistered_kinds_enqueue_nothing(client: TestClient) -> None:
     factory = client.app.state.session_factory
     with factory() as session:
         populate(session)
-    # The real train/evaluate kinds are not registered yet: the hook stays quiet.
-    assert on_execution_completed(factory, task="overhand", every_n=1) == []
+    # Kinds that are not registered: the hook stays quiet instead of queueing jobs nobody can run.
+    assert on_execution_completed(factory, task="overhand", every_n=1, train_kind="no_such_train",
+                                  evaluate_kind="no_such_evaluate") == []
     with factory() as session:
         assert session.scalars(select(Job)).all() == []

@@ -17,7 +17,8 @@ def settled() -> RopeState:
         return w.state()
 
 
-def _pick_place(nodes: np.ndarray, k: int, offset: tuple[float, float, float], *, lift: float = 0.08) -> BimanualTrajectory:
+def _pick_place(nodes: np.ndarray, k: int, offset: tuple[float, float, float], *,
+                lift: float = 0.08) -> BimanualTrajectory:
     plan = MotionPlan(park("l"), top_down(nodes[k] + [0, 0, 0.05]))
     plan.move("r", pick_and_place(nodes[k], nodes[k] + np.asarray(offset), lift=lift))
     return plan.trajectory()
@@ -114,7 +115,8 @@ def test_a_gripper_closed_at_the_end_still_lets_go(settled: RopeState) -> None:
     with RopeWorld(OVERHAND_ROPE, state=settled) as w:
         k = settled.nodes()[60]
         plan = MotionPlan(park("l"), top_down(k + [0, 0, 0.03]))
-        plan.move("r", [top_down(k), top_down(k, 0, GRIPPER_CLOSED, dwell=3), top_down(k + [0, 0, 0.1], 0, GRIPPER_CLOSED)])
+        plan.move("r", [top_down(k), top_down(k, 0, GRIPPER_CLOSED, dwell=3),
+                        top_down(k + [0, 0, 0.1], 0, GRIPPER_CLOSED)])
         res = w.execute(plan.trajectory())
         assert res.held_at_end == ("r",)
         w.step(1200)  # the plastic rope slumps slowly (a few seconds), but it does come down
@@ -129,7 +131,9 @@ def test_dragging_the_rope_off_the_table_is_reported(settled: RopeState) -> None
         assert res.diagnostics.left_table
         w.settle()
         assert not w.on_table()
-        res2 = w.execute(BimanualTrajectory(GripperTrajectory.still(park("l").hmat, 2), GripperTrajectory.still(park("r").hmat, 2)))
+        still = BimanualTrajectory(GripperTrajectory.still(park("l").hmat, 2),
+                                   GripperTrajectory.still(park("r").hmat, 2))
+        res2 = w.execute(still)
         assert res2.diagnostics.left_table  # still off at the end
 
 
@@ -138,9 +142,10 @@ def test_lift_drag_and_drop_stay_stable(settled: RopeState) -> None:
         mid = settled.nodes()[35]
         plan = MotionPlan(top_down(mid + [0, 0, 0.05]), park("r"))
         # lift the middle 30 cm (the rope hangs in a U), swing it over, and drop it from 10 cm
-        plan.move("l", [top_down(mid), top_down(mid, 0, GRIPPER_CLOSED, dwell=3), top_down(mid + [0, 0, 0.3], 0, GRIPPER_CLOSED),
-                        top_down(mid + [0.1, 0.25, 0.12], 0.8, GRIPPER_CLOSED), top_down(mid + [0.1, 0.25, 0.12], 0.8, GRIPPER_OPEN),
-                        top_down(mid + [0.1, 0.25, 0.3], 0.8, GRIPPER_OPEN)])
+        drop = mid + [0.1, 0.25, 0.12]
+        plan.move("l", [top_down(mid), top_down(mid, 0, GRIPPER_CLOSED, dwell=3),
+                        top_down(mid + [0, 0, 0.3], 0, GRIPPER_CLOSED), top_down(drop, 0.8, GRIPPER_CLOSED),
+                        top_down(drop, 0.8, GRIPPER_OPEN), top_down(drop + [0, 0, 0.2], 0.8, GRIPPER_OPEN)])
         res = w.execute(plan.trajectory(), record_every=10)
         d = res.diagnostics
         assert not d.exploded and not d.left_table and not res.misgrasp
@@ -170,3 +175,36 @@ def test_from_nodes_builds_along_a_curve_and_keeps_its_shape() -> None:
         assert np.allclose(np.linalg.norm(before[:, :2] - [0, -0.2], axis=1), 0.5, atol=2e-3)
         w.settle()
         assert np.max(np.linalg.norm(w.nodes() - before, axis=1)) < 5e-3  # plastic rope: no springback
+
+
+def test_grasp_region_is_the_box_between_the_fingers() -> None:
+    from core.sim.params import DEFAULT_GRIPPER
+    from core.sim.world import capsules_in_grasp_region
+
+    # capsules along world x at z = 0.005; a top-down gripper at x = 0 closing along y
+    xs = np.arange(-0.1, 0.1001, 0.02)
+    pos = np.stack([xs, np.zeros_like(xs), np.full_like(xs, 0.005)], axis=1)
+    quat = np.tile([0.0, np.sqrt(0.5), 0.0, np.sqrt(0.5)], (len(xs), 1))  # capsule z -> world x
+    tool = top_down([0.0, 0.0, 0.005], 0.0).hmat
+    picked = capsules_in_grasp_region(pos, quat, 0.02, tool, 0.06, DEFAULT_GRIPPER)
+    assert picked == [4, 5, 6]  # centre at x = 0 and its two neighbours (their end points touch x = +-0.01)
+    beside = top_down([0.0, 0.05, 0.005], 0.0).hmat  # rope 5 cm away, beyond the 3 cm half gap
+    assert capsules_in_grasp_region(pos, quat, 0.02, beside, 0.06, DEFAULT_GRIPPER) == []
+    above = top_down([0.0, 0.0, 0.05], 0.0).hmat  # fingertips 4.5 cm above the rope (tip margin 1 cm)
+    assert capsules_in_grasp_region(pos, quat, 0.02, above, 0.06, DEFAULT_GRIPPER) == []
+    low = top_down([0.0, 0.0, -0.02], 0.0).hmat  # fingertips below the rope: it lies between the fingers
+    assert capsules_in_grasp_region(pos, quat, 0.02, low, 0.06, DEFAULT_GRIPPER) == [4, 5, 6]
+
+
+def test_thick_figure_eight_rope_is_stable_when_carried() -> None:
+    from core.sim.params import FIGURE_EIGHT_GRIPPER
+
+    with RopeWorld(FIGURE_EIGHT_ROPE, gripper=FIGURE_EIGHT_GRIPPER) as w:
+        w.settle()
+        nodes = w.nodes()
+        assert np.allclose(nodes[:, 2], FIGURE_EIGHT_ROPE.radius, atol=5e-4)
+        res = w.execute(_pick_place(nodes, 60, (-0.25, 0.15, 0.0)), record_every=10)
+        d = res.diagnostics
+        assert not res.misgrasp and not res.slips and not d.exploded and d.max_joint_gap < 3e-3, d
+        w.settle()
+        assert np.linalg.norm(w.nodes()[60, :2] - (nodes[60, :2] + [-0.25, 0.15])) < 0.03

@@ -1,0 +1,95 @@
+"""The viser bridge: started with the app, its URL reachable, a client bound to an execution through
+the app's proxy (websocket), and a replay played in that client's scene."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+import viser
+from sqlalchemy import create_engine, update
+
+from db.models import Candidate, CandidateStatus
+from db.session import create_session_factory
+from server.viewer.bridge import connection_path
+from tests.server.conftest import ClientFactory, labeling_settings
+from tests.server.tiny_library import SEGMENTS
+
+ALICE = {"X-Knotlab-Labeler": "alice"}
+
+
+def camera_message() -> bytes:
+    """What a browser's viser client sends first (viser counts a client as connected after it)."""
+    import msgspec.msgpack
+    from viser import _messages
+
+    message = _messages.ViewerCameraMessage(
+        wxyz=(1.0, 0.0, 0.0, 0.0), position=(0.0, -1.0, 1.0), fov=1.0, near=0.01, far=100.0, image_height=480,
+        image_width=640, look_at=(0.0, 0.0, 0.0), up_direction=(0.0, 0.0, 1.0))
+    return msgspec.msgpack.encode(message.as_serializable_dict())
+
+
+def _fake_replay(db_url: str, execution_id: int) -> None:
+    """A short replay for the first candidate (the viewer is tested, not the simulator)."""
+    t = 5
+    rope = np.repeat(np.linspace([-0.7, 0, 0.005], [0.7, 0, 0.005], 71)[None], t, axis=0).astype(np.float32)
+    hmats = np.repeat(np.eye(4)[None, None], t, axis=0).repeat(2, axis=1).astype(np.float32)
+    hmats[:, 0, 0, 3] = np.linspace(-0.2, 0.2, t)
+    factory = create_session_factory(create_engine(db_url))
+    with factory() as session:
+        session.execute(update(Candidate).where(Candidate.segment_name == SEGMENTS[0]).values(
+            sim_status=CandidateStatus.DONE, knot_type="unknot", n_crossings=0, replay_rope=rope,
+            replay_grippers=hmats, replay_opening=np.full((t, 2), 0.02, np.float32),
+            replay_time=np.linspace(0, 0.4, t).astype(np.float32)))
+        session.commit()
+
+
+def test_viewer_bind_proxy_and_play(make_client: ClientFactory, tiny_library: Path, db_url: str) -> None:
+    client = make_client(**labeling_settings(tiny_library))
+    client.post("/api/labelers", json={"name": "alice"})
+    eid = client.post("/api/executions", json={"task": "overhand", "initial_state_from": "library_start"},
+                      headers=ALICE).json()["id"]
+    _fake_replay(db_url, eid)
+    bridge = client.app.state.labeling.viewer
+
+    info = client.get(f"/api/viewer?execution={eid}&view=tab1").json()
+    assert info["enabled"] and not info["proxied"] and info["port"] == bridge.port
+    assert info["url"].startswith(f"http://127.0.0.1:{bridge.port}/?websocket=ws://")
+    index = httpx.get(f"http://127.0.0.1:{info['port']}/", timeout=10)
+    assert index.status_code == 200 and "<html" in index.text.lower()
+
+    # Through the app: the page, then the websocket, named by a signed path.
+    proxied = client.get(f"/api/viewer?execution={eid}&view=tab1").json()
+    from server.viewer.proxy import proxy_path
+
+    path = proxy_path(client.app.state.settings, eid, "tab1")
+    page = client.get(path)
+    assert page.status_code == 200 and "<html" in page.text.lower()
+    assert client.get(path.replace("/tab1/", "/tab2/")).status_code == 403
+    assert proxied["clients"] == []
+    with client.websocket_connect(path.rstrip("/"), subprotocols=[f"viser-v{viser.__version__}"]) as ws:
+        ws.receive_bytes()  # viser's first messages
+        ws.send_bytes(camera_message())
+        deadline = time.monotonic() + 10
+        while not (clients := client.get("/api/viewer/clients").json()):
+            assert time.monotonic() < deadline, "the proxied viser client did not connect"
+            time.sleep(0.05)
+        assert clients[0]["execution_id"] == eid and clients[0]["view_key"] == "tab1"
+        client_id = clients[0]["client_id"]
+        assert connection_path(bridge.server, client_id) == f"/knotlab/e/{eid}/tab1"
+
+        played = client.post("/api/viewer/play", json={"execution_id": eid, "step": 0, "segment": SEGMENTS[0],
+                                                        "view_key": "tab1"})
+        assert played.status_code == 200 and played.json() == {"n_clients": 1}
+        view = bridge._views[client_id]
+        assert {"rope", "grippers"} <= set(view.player.handles) and "slider" in view.gui
+        time.sleep(0.6)  # the 0.4 s replay plays at real speed to its end
+        assert not view.player.playing and view.player.t == view.player.duration
+        assert np.allclose(view.player.handles["grippers"][0]["frame"].position, [0.2, 0, 0], atol=1e-6)
+        seek = client.post("/api/viewer/control", json={"action": "seek", "frame": 0, "view_key": "tab1"})
+        assert seek.json() == {"n_clients": 1} and view.gui["slider"].value == 0
+        assert client.post("/api/viewer/play", json={"execution_id": eid, "step": 0, "segment": SEGMENTS[1],
+                                                     "view_key": "tab1"}).status_code == 409  # not simulated
+        assert client.post("/api/viewer/bind", json={"client_id": 999, "execution_id": eid}).status_code == 404
