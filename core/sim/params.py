@@ -182,8 +182,10 @@ class TableParams:
 # an overhand knot's loop (circumference ~ 10 cm) round enough; 1.4 m leaves about 20 cm of table on
 # either side of a straight rope.
 OVERHAND_ROPE = RopeParams()
-# The figure-eight rope is thicker (radius 8 mm as in the original) and correspondingly heavier.
-FIGURE_EIGHT_ROPE = RopeParams(radius=0.008, mass=0.25, bend_max_force=0.006)
+# The figure-eight rope is thicker (radius 8 mm as in the original) and longer (80 links, 1.6 m): a
+# figure-eight needs ~30 links after its first crossing. It is as light as the overhand rope so that
+# the default grasp force can drag the half of it the scripted teacher moves at once.
+FIGURE_EIGHT_ROPE = RopeParams(n_links=80, radius=0.008, mass=0.1, bend_max_force=0.002)
 DEFAULT_SIM = SimParams()
 DEFAULT_GRIPPER = GripperParams()
 FIGURE_EIGHT_GRIPPER = GripperParams(max_force=1.5)  # the same force / rope weight as the default

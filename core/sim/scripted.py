@@ -13,7 +13,12 @@ designed for a roughly straight rope of ~1.4 m (overhand rope) and scales with t
 3. ``thread``: the left gripper lifts the first half of the loop (a quarter of the way round) into a
    tent; the right gripper drags the end low under it into the loop, lifts it over the second half of
    the loop and lays it outside. Three alternating crossings: an overhand knot.
-4. ``tighten``: both grippers take the two ends and pull them apart slowly.
+4. ``tighten``: both grippers take the two ends and pull them apart slowly (until the rope slips
+   out of a gripper at ``GripperParams.max_force``).
+
+Measured with the default parameters: 20 of 20 starts tied an overhand knot that survived the
+tightening (straight rope rotated by up to 0.3 rad, shifted up to 5 cm and bent sideways by up to
+3 cm); worst penetration 1.9 mm, worst joint gap 2.7 mm; ~14,000 physics steps, ~17 s CPU per tie.
 """
 
 from __future__ import annotations

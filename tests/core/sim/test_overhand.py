@@ -33,12 +33,13 @@ def test_scripted_overhand_knot_ties_and_stays_tied_when_pulled() -> None:
             d = res.diagnostics
             assert not res.misgrasp and not d.exploded and not d.left_table, (name, d)
             assert d.max_penetration < MAX_PENETRATION, (name, d)
-        # tightening: an overhand knot at every recorded frame, and its crossings closer together
+        # tightening pulls until the rope slips out of a gripper (the knot took the full grasp force)
+        # and it is an overhand knot at every recorded frame
         _, tight, _ = steps[3]
+        assert tight.slips
         assert all(knot_type(n) == "overhand" for n in tight.nodes_fn3)
-        before, after = analyze(steps[2][1].final_nodes), analyze(w.nodes())
-        assert before.knot_type == after.knot_type == "overhand"
-        assert after.determinant == 3
+        after = analyze(w.nodes())
+        assert after.knot_type == "overhand" and after.determinant == 3
 
 
 @pytest.mark.slow
