@@ -1,26 +1,22 @@
-"""The scripted figure-eight teacher (EXPERIMENTAL: the recipe does not tie the knot yet).
+"""The scripted figure-eight teacher: four bimanual steps computed from the true rope nodes.
 
-Index letters: n = rope node. Coordinates are in the rope frame (``core.teacher.base.RopeFrame``) of
-the rope at the start of each step, in metres for a 1.4 m rope; "the end" is the last node's end.
+Index letters: n = rope node. Step 0 uses the rope frame (``core.teacher.base.RopeFrame``, metres for
+a 1.4 m rope); steps 1-3 are planned relative to the rope's crossings. "The end" is the last node's
+end of the rope (``end_inset`` links in, where it is grasped). The working end always *leads* every
+move: a gripper holding the rope anywhere else would drag the tail behind it over the knot.
 
-Intended recipe (four steps, each planned from the true nodes at its start):
-
-0. ``make_loop``: like the overhand teacher's first step, but the right gripper takes the rope at
-   ``cross_fraction`` (not the end) so that a long tail remains after the loop's crossing: the left
-   gripper takes the rope at ``apex_fraction``, both carry it up-left (the right point keeps its
-   offset from the apex), the left lays the apex at ``apex_xy`` and leaves, the right swings its
-   point over the top of the hook and down across the standing part to ``cross_xy``.
-1. ``wrap``: the left gripper lifts the standing part just before the loop's crossing
-   (``wrap_fraction``) into a tent; the right gripper takes the end and drags it low around and
-   under the tent, laying it on the loop's side of the standing part (the extra half turn).
-2. ``thread``: the left gripper lifts the loop's first quarter into a tent; the right gripper
-   carries the end high over the loop's last quarter into the loop, down, and low out under the
-   tent: four alternating crossings, a figure-eight.
-3. ``tighten``: both grippers take the ends and pull them ``pull`` apart, slowly.
-
-Status (see the report of the developer who wrote it): the step trajectories are valid and
-deterministic, but in the simulator step 0 does not yet produce a clean single loop (the swing pulls
-the loop strand taut), so the success rate is 0 for now.
+0. ``make_loop``: the left gripper takes the rope at ``apex_fraction`` and the right gripper the end;
+   both carry up-left, the left one lays the apex at ``apex_xy`` and keeps *pinning* it there while
+   the right one swings the end over the top of the hook, down across the standing part (crossing A,
+   end on top) and on down-left to ``tail_xy``: a loop with a long tail (~30 links).
+1. ``wrap``: the left gripper lifts the standing part ``wrap_offset`` links before crossing A (away
+   from the loop) into a tent; the right gripper drags the end low from the tail side under the tent
+   to the loop's side of the standing part (crossing B, end under).
+2. ``thread``: the left gripper lifts the loop's bottom (the standing part just after A) into a tent;
+   the right gripper carries the end high over the loop's near side into the loop, lowers it and
+   drags it low out under the tent (crossings C, end over, and D, end under): four alternating
+   crossings, a figure-eight.
+3. ``tighten``: both grippers take the ends and pull them ``pull`` apart, slowly, then release.
 """
 
 from __future__ import annotations
@@ -29,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from core.knots import find_crossings
+from core.knots import Crossing, analyze, find_crossings
 from core.sim.motions import MotionLimits, Waypoint, park, top_down
 from core.sim.params import FIGURE_EIGHT_ROPE
 from core.teacher.base import (
@@ -48,29 +44,30 @@ from core.teacher.base import (
 )
 from core.trajectory import GRIPPER_CLOSED, BimanualTrajectory, GripperName
 
-SWING_LIMITS = MotionLimits(speed=0.2)  # swinging rope round: it trails freely
+SWING_LIMITS = MotionLimits(speed=0.2)  # swinging the end round: the rope trails freely
 
 
 @dataclass(frozen=True)
 class FigureEightParams:
-    """One figure-eight demonstration's recipe (rope-frame metres for a 1.4 m rope)."""
+    """One figure-eight demonstration's recipe (step 0 in rope-frame metres for a 1.4 m rope; steps 1-3
+    in metres and rope links relative to the crossings)."""
 
-    apex_fraction: float = 0.5
-    apex_xy: tuple[float, float] = (-0.1, 0.2)
+    apex_fraction: float = 0.55
+    apex_xy: tuple[float, float] = (-0.1, 0.15)
     loop_lift: float = 0.05
-    cross_fraction: float = 0.75
-    swing_lift: float = 0.05
-    swing_via: tuple[tuple[float, float], ...] = ((0.1, 0.35), (-0.2, 0.38), (-0.4, 0.15))
-    cross_xy: tuple[float, float] = (-0.35, -0.15)
-    end_inset: int = 3  # the end is grasped this many links in
-    wrap_fraction: float = 0.16
-    wrap_below: tuple[tuple[float, float], ...] = ((-0.42, -0.12), (-0.5, -0.1))
-    wrap_end_xy: tuple[float, float] = (-0.5, 0.12)
+    end_inset: int = 2
+    swing_lift: float = 0.06
+    swing_via: tuple[tuple[float, float], ...] = ((0.1, 0.3), (-0.1, 0.32), (-0.28, 0.18))
+    cross_xy: tuple[float, float] = (-0.3, -0.06)
+    tail_xy: tuple[float, float] = (-0.45, -0.2)
+    wrap_offset: int = 4  # crossing B: this many links before A on the standing part
+    wrap_reach: float = 0.1  # the end is dragged from this far on one side of B to this far beyond
+    thread_offset: int = 4  # crossing D: this many links after A on the standing part
+    thread_reach: float = 0.12
     tent: float = 0.07
     low: float = 0.012
-    over: float = 0.08  # height at which the end is carried over a strand
-    outside: float = 0.6
-    pull: float = 0.12
+    over: float = 0.08
+    pull: float = 0.10
     pull_lift: float = 0.02
 
 
@@ -92,31 +89,81 @@ class FigureEightScript(KnotScript):
         return NOMINAL
 
     def sample_params(self, rng: np.random.Generator) -> FigureEightParams:
-        """Ranges around ``NOMINAL`` (not yet validated: the nominal recipe does not succeed yet):
-        fractions +-0.02, target points +-2 cm per axis, heights as below, pull 0.10-0.14 m."""
         u = rng.uniform
         n = NOMINAL
         return FigureEightParams(
-            apex_fraction=float(n.apex_fraction + u(-0.02, 0.02)),
+            apex_fraction=float(n.apex_fraction + u(-0.01, 0.01)),
             apex_xy=_jitter(n.apex_xy, rng, 0.02),
             loop_lift=float(u(0.04, 0.06)),
-            cross_fraction=float(n.cross_fraction + u(-0.02, 0.02)),
-            swing_lift=float(u(0.045, 0.06)),
+            swing_lift=float(u(0.05, 0.07)),
             swing_via=tuple(_jitter(xy, rng, 0.02) for xy in n.swing_via),
             cross_xy=_jitter(n.cross_xy, rng, 0.02),
-            wrap_fraction=float(n.wrap_fraction + u(-0.02, 0.02)),
-            wrap_below=tuple(_jitter(xy, rng, 0.01) for xy in n.wrap_below),
-            wrap_end_xy=_jitter(n.wrap_end_xy, rng, 0.02),
+            tail_xy=_jitter(n.tail_xy, rng, 0.02),
+            wrap_offset=int(rng.integers(3, 6)),
+            wrap_reach=float(u(0.09, 0.11)),
+            thread_offset=int(rng.integers(3, 6)),
+            thread_reach=float(u(0.11, 0.13)),
             tent=float(u(0.06, 0.08)),
-            low=float(u(0.010, 0.014)),
+            low=float(u(0.011, 0.013)),
             over=float(u(0.07, 0.09)),
-            outside=float(u(0.5, 0.7)),
-            pull=float(u(0.10, 0.14)),
+            pull=float(u(0.08, 0.12)),
         )
 
     def plan(self, step: int, nodes_n3: np.ndarray, params: FigureEightParams) -> BimanualTrajectory:
         nodes = np.asarray(nodes_n3, float)
         return (make_loop, wrap, thread, tighten)[step](nodes, params)
+
+    def check(self, step: int, nodes_n3: np.ndarray) -> bool:
+        """After step 0: one crossing, end on top. After step 1: crossing A as before plus the end under
+        the standing part (two crossings, still unknotted). After steps 2 and 3: a figure-eight."""
+        if step == 0:
+            return _loop_crossing(nodes_n3) is not None
+        if step == 1:
+            return _wrapped(nodes_n3) is not None
+        return analyze(nodes_n3).knot_type == "figure_eight"
+
+
+# ----------------------------------------------------------------------------------------------
+# Reading the rope
+
+
+def _loop_crossing(nodes_n3: np.ndarray) -> Crossing | None:
+    """The single crossing of a rope with one loop and its end on top, else None."""
+    cs = find_crossings(nodes_n3)
+    if len(cs) == 1 and cs[0].over == cs[0].j:
+        return cs[0]
+    return None
+
+
+def _wrapped(nodes_n3: np.ndarray) -> tuple[Crossing, Crossing] | None:
+    """(A, B) of a rope after the wrap: two crossings, both of the tail with the standing part, A with
+    the end on top and B (nearer the end along the tail) with the end below, B before A on the
+    standing part; else None."""
+    cs = find_crossings(nodes_n3)
+    if len(cs) != 2:
+        return None
+    a, b = sorted(cs, key=lambda c: c.j)
+    if a.over != a.j or b.over != b.i or not b.i < a.i:
+        return None
+    return a, b
+
+
+def _normal_towards(nodes: np.ndarray, k: int, target_xy: np.ndarray) -> np.ndarray:
+    """Unit horizontal normal (3,) to the rope at node k pointing to the side of ``target_xy``."""
+    t = nodes[min(k + 1, len(nodes) - 1), :2] - nodes[max(k - 1, 0), :2]
+    t /= max(float(np.linalg.norm(t)), 1e-9)
+    nrm = np.array([-t[1], t[0]])
+    if float(nrm @ (target_xy - nodes[k, :2])) < 0:
+        nrm = -nrm
+    return np.array([nrm[0], nrm[1], 0.0])
+
+
+def _at(p: np.ndarray, z: float) -> np.ndarray:
+    return np.array([p[0], p[1], z])
+
+
+# ----------------------------------------------------------------------------------------------
+# Steps
 
 
 def make_loop(nodes_n3: np.ndarray, p: FigureEightParams = NOMINAL) -> BimanualTrajectory:
@@ -124,92 +171,103 @@ def make_loop(nodes_n3: np.ndarray, p: FigureEightParams = NOMINAL) -> BimanualT
     f = RopeFrame(nodes)
     z = place_z(FIGURE_EIGHT_ROPE)
     ka = node_at_fraction(nodes, p.apex_fraction)
-    kc = node_at_fraction(nodes, p.cross_fraction)
+    ke = len(nodes) - 1 - p.end_inset
     pa, ya = nodes[ka], tangent_yaw(nodes, ka)
-    pc, yc = nodes[kc], tangent_yaw(nodes, kc)
+    pe, ye = nodes[ke], tangent_yaw(nodes, ke)
     apex = f.to_world(p.apex_xy, p.loop_lift)
-    carried = pc + (apex - pa)
-    carried[2] = p.loop_lift
+    end_carried = pe + (apex - pa)
+    end_carried[2] = p.loop_lift
     plan = new_plan()
-    plan.move_both(l=[approach(pa, ya)], r=[approach(pc, yc)], limits=FREE_LIMITS)
-    plan.move_both(l=grasp(pa, ya, p.loop_lift), r=grasp(pc, yc, p.loop_lift))
-    plan.move_both(l=[top_down(apex, ya, GRIPPER_CLOSED)], r=[top_down(carried, yc, GRIPPER_CLOSED)])
+    plan.move_both(l=[approach(pa, ya)], r=[approach(pe, ye)], limits=FREE_LIMITS)
+    plan.move_both(l=grasp(pa, ya, p.loop_lift), r=grasp(pe, ye, p.loop_lift))
+    plan.move_both(l=[top_down(apex, ya, GRIPPER_CLOSED)], r=[top_down(end_carried, ye, GRIPPER_CLOSED)])
+    # the left gripper lays the apex down but keeps holding it: a pin, so that the swing does not drag
+    # the loop into a sliver
+    plan.move("l", [top_down(_at(apex, z), ya, GRIPPER_CLOSED)])
+    via = [f.to_world(xy, p.swing_lift) for xy in (*p.swing_via, p.cross_xy, p.tail_xy)]
+    plan.move("r", [top_down(v, ye, GRIPPER_CLOSED) for v in via], limits=SWING_LIMITS)
+    plan.move("r", lay(via[-1], ye, z=z))
     plan.move("l", lay(apex, ya, z=z))
-    via = [f.to_world(xy, p.swing_lift) for xy in (*p.swing_via, p.cross_xy)]
-    plan.move_both(l=[park("l")], r=[top_down(v, yc, GRIPPER_CLOSED) for v in via], limits=SWING_LIMITS)
-    plan.move("r", lay(via[-1], yc, z=z))
-    plan.move("r", [park("r")], limits=FREE_LIMITS)
+    plan.move_both(l=[park("l")], r=[park("r")], limits=FREE_LIMITS)
+    return plan.trajectory()
+
+
+def _drag_under(nodes: np.ndarray, k_tent: int, start_xyz: np.ndarray, exit_xy: np.ndarray,
+                p: FigureEightParams, *, via_high: np.ndarray | None = None) -> BimanualTrajectory:
+    """The left gripper tents the rope at node ``k_tent``; the right gripper takes the end, (optionally
+    carries it high to ``via_high``), goes low to ``start_xyz`` and drags it low under the tent to
+    ``exit_xy``, lays it; the left gripper lays the tent back."""
+    z = place_z(FIGURE_EIGHT_ROPE)
+    pt, yt = nodes[k_tent], tangent_yaw(nodes, k_tent)
+    ke = len(nodes) - 1 - p.end_inset
+    pe, ye = nodes[ke], tangent_yaw(nodes, ke)
+    plan = new_plan()
+    plan.move("l", [approach(pt, yt)], limits=FREE_LIMITS)
+    plan.move("l", grasp(pt, yt, p.tent))
+    plan.move("r", [approach(pe, ye)], limits=FREE_LIMITS)
+    path: list[Waypoint] = list(grasp(pe, ye, p.over if via_high is not None else p.low))
+    if via_high is not None:
+        path.append(top_down(_at(via_high, p.over), ye, GRIPPER_CLOSED))
+    path += [top_down(_at(start_xyz, p.low), ye, GRIPPER_CLOSED), top_down(_at(exit_xy, p.low), ye, GRIPPER_CLOSED),
+             *lay(_at(exit_xy, z), ye, z=z)]
+    plan.move("r", path)
+    plan.move("l", lay(pt, yt, z=z))
+    plan.move_both(l=[park("l")], r=[park("r")], limits=FREE_LIMITS)
     return plan.trajectory()
 
 
 def wrap(nodes_n3: np.ndarray, p: FigureEightParams = NOMINAL) -> BimanualTrajectory:
+    """Needs the loop of step 0: raises ``StepError`` otherwise."""
     nodes = np.asarray(nodes_n3, float)
-    f = RopeFrame(nodes)
-    z = place_z(FIGURE_EIGHT_ROPE)
-    kb = node_at_fraction(nodes, p.wrap_fraction)
-    ke = len(nodes) - 1 - p.end_inset
-    pb, yb = nodes[kb], tangent_yaw(nodes, kb)
-    pe, ye = nodes[ke], tangent_yaw(nodes, ke)
-    plan = new_plan()
-    plan.move("l", [approach(pb, yb)], limits=FREE_LIMITS)
-    plan.move("l", grasp(pb, yb, p.tent))
-    plan.move("r", [approach(pe, ye)], limits=FREE_LIMITS)
-    below = [top_down(f.to_world(xy, p.low), ye, GRIPPER_CLOSED) for xy in p.wrap_below]
-    plan.move("r", [*grasp(pe, ye, p.low), *below, *lay(f.to_world(p.wrap_end_xy, z), ye, z=z)])
-    plan.move("l", lay(pb, yb, z=z))
-    plan.move_both(l=[park("l")], r=[park("r")], limits=FREE_LIMITS)
-    return plan.trajectory()
+    c = _loop_crossing(nodes)
+    if c is None:
+        raise StepError("wrap needs one loop with the end on top")
+    kb = c.i - p.wrap_offset
+    if kb < 2:
+        raise StepError("the loop's crossing is too close to the rope's start")
+    loop_centre = nodes[c.i + 1 : c.j + 1, :2].mean(axis=0)
+    nrm = _normal_towards(nodes, kb, loop_centre)
+    pb = nodes[kb]
+    return _drag_under(nodes, kb, pb - p.wrap_reach * nrm, (pb + p.wrap_reach * nrm)[:2], p)
 
 
 def thread(nodes_n3: np.ndarray, p: FigureEightParams = NOMINAL) -> BimanualTrajectory:
-    """Needs a loop: raises ``StepError`` if the rope does not cross itself."""
+    """Needs the wrapped loop of step 1: raises ``StepError`` otherwise."""
     nodes = np.asarray(nodes_n3, float)
-    crossings = find_crossings(nodes)
-    if not crossings:
-        raise StepError("thread needs a loop, the rope does not cross itself")
-    c = min(crossings, key=lambda c: c.j - c.i)  # the innermost loop
-    i, j = c.i, c.j
-    if j - i < 4:
-        raise StepError(f"the innermost loop (nodes {i}..{j}) is too small to thread")
-    centre = nodes[i + 1 : j + 1].mean(axis=0)
-    a = i + (j - i) // 4  # the loop's first quarter: the end passes under it
-    pa, ya = nodes[a], tangent_yaw(nodes, a)
-    k = len(nodes) - 1 - p.end_inset
-    pt, yt = nodes[k], tangent_yaw(nodes, k)
-    out_a = pa + p.outside * (pa - centre)
-    z = place_z(FIGURE_EIGHT_ROPE)
-    plan = new_plan()
-    plan.move("l", [approach(pa, ya)], limits=FREE_LIMITS)
-    plan.move("l", grasp(pa, ya, p.tent))
-    plan.move("r", [approach(pt, yt)], limits=FREE_LIMITS)
-    plan.move("r", [*grasp(pt, yt, p.over),
-                    top_down([centre[0], centre[1], p.over], yt, GRIPPER_CLOSED),
-                    top_down([centre[0], centre[1], p.low], yt, GRIPPER_CLOSED),
-                    top_down([out_a[0], out_a[1], p.low], yt, GRIPPER_CLOSED), *lay(out_a, yt, z=z)])
-    plan.move("l", lay(pa, ya, z=z))
-    plan.move_both(l=[park("l")], r=[park("r")], limits=FREE_LIMITS)
-    return plan.trajectory()
+    ab = _wrapped(nodes)
+    if ab is None:
+        raise StepError("thread needs the loop with the end wrapped under the standing part")
+    a, _ = ab
+    i, j = a.i, a.j
+    if j - i < 8:
+        raise StepError(f"the loop (nodes {i}..{j}) is too small to thread")
+    kd = i + p.thread_offset
+    loop_centre = nodes[i + 1 : j + 1].mean(axis=0)
+    nrm = _normal_towards(nodes, kd, loop_centre[:2])
+    pd = nodes[kd]
+    inside = pd + 0.5 * (loop_centre - pd) * np.array([1.0, 1.0, 0.0])
+    return _drag_under(nodes, kd, inside, (pd - p.thread_reach * nrm)[:2], p, via_high=inside)
 
 
 def tighten(nodes_n3: np.ndarray, p: FigureEightParams = NOMINAL) -> BimanualTrajectory:
     """Both grippers take the ends and pull them ``pull`` apart, away from the knot, slowly."""
     nodes = np.asarray(nodes_n3, float)
-    knot_centre = nodes[len(nodes) // 4 : 3 * len(nodes) // 4].mean(axis=0)
+    knot_centre = nodes[len(nodes) // 3 :].mean(axis=0)
     kl, kr = p.end_inset, len(nodes) - 1 - p.end_inset
     z = place_z(FIGURE_EIGHT_ROPE)
     grips: dict[GripperName, list[Waypoint]] = {}
     pulls: dict[GripperName, list[Waypoint]] = {}
     approaches: dict[GripperName, list[Waypoint]] = {}
-    ends: tuple[tuple[GripperName, int], ...] = (("l", kl), ("r", kr))
-    for g, k in ends:
-        d = nodes[k] - knot_centre
+    ends: dict[GripperName, tuple[int, np.ndarray]] = {"l": (kl, nodes[kl] - nodes[kl + 6]),
+                                                       "r": (kr, nodes[kr] - knot_centre)}
+    for g, (k, d) in ends.items():
         d = np.array([d[0], d[1], 0.0])
         d /= max(float(np.linalg.norm(d)), 1e-9)
         pk, yk = nodes[k], tangent_yaw(nodes, k)
         approaches[g] = [approach(pk, yk)]
         grips[g] = grasp(pk, yk, p.pull_lift)
         target = pk + p.pull * d
-        pulls[g] = [top_down([target[0], target[1], pk[2] + p.pull_lift], yk, GRIPPER_CLOSED), *lay(target, yk, z=z)]
+        pulls[g] = [top_down(_at(target, pk[2] + p.pull_lift), yk, GRIPPER_CLOSED), *lay(target, yk, z=z)]
     plan = new_plan()
     plan.move_both(l=approaches["l"], r=approaches["r"], limits=FREE_LIMITS)
     plan.move_both(l=grips["l"], r=grips["r"])

@@ -49,9 +49,9 @@ class LibrarySpec:
     starts: StartParams = field(default_factory=lambda: DEFAULT_STARTS)
 
 
-# overhand: 41 demonstrations x 3 steps + recoveries ~ the paper's 148; figure-eight: 22 x 4 = 88.
+# overhand: 45 demonstrations x 3 steps + 4 recoveries (2-3 segments each) ~ the paper's 148; figure-eight: 22 x 4 = 88.
 LIBRARY_SPECS: dict[str, LibrarySpec] = {
-    "overhand": LibrarySpec("overhand", n_demos=41, n_recoveries=10),
+    "overhand": LibrarySpec("overhand", n_demos=45, n_recoveries=4),
     "figure_eight": LibrarySpec("figure_eight", n_demos=22),
 }
 

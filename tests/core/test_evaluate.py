@@ -16,7 +16,7 @@ from core.evaluate import (
     read_result,
     write_result,
 )
-from tests.core.tiny_library import shifted, start_of, tiny_library, tiny_library_path  # noqa: F401
+from tests.core.tiny_library import shifted, start_of, tiny_library  # noqa: F401
 
 
 def test_nn_evaluation_serial_and_pool_agree(tiny_library: DemoLibrary, tiny_library_path: Path,  # noqa: F811

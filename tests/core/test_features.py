@@ -8,7 +8,7 @@ import pytest
 from core.demos import DemoLibrary
 from core.features import FeatureExtractor, sample_landmarks
 from core.mdp import MDPParams, observe
-from tests.core.tiny_library import shifted, start_of, tiny_library, tiny_library_path  # noqa: F401
+from tests.core.tiny_library import shifted, start_of, tiny_library  # noqa: F401
 
 
 @pytest.mark.parametrize("feature_set, extra", [("bias_cost", 0), ("bias_cost_ee", 1), ("bias_cost_landmarks", 3),

@@ -5,7 +5,7 @@ from __future__ import annotations
 from core.demos import DemoLibrary
 from core.evaluate import EpisodeConfig
 from core.oracle import Oracle, OracleParams
-from tests.core.tiny_library import start_of, tiny_library, tiny_library_path  # noqa: F401
+from tests.core.tiny_library import start_of, tiny_library  # noqa: F401
 
 
 def test_oracle_labels_one_execution_to_the_knot(tiny_library: DemoLibrary) -> None:  # noqa: F811

@@ -14,7 +14,7 @@ from core.mdp import MDPParams, Transition, observe
 from core.mmqe import MMQEParams, QModel
 from core.policies import DecisionContext, Lookahead, NearestNeighbour, Reactive
 from core.training import TrainConfig, train_model
-from tests.core.tiny_library import shifted, start_of, tiny_library, tiny_library_path  # noqa: F401
+from tests.core.tiny_library import shifted, start_of, tiny_library  # noqa: F401
 
 CTX = DecisionContext(goal="overhand", step=0, remaining=5)
 

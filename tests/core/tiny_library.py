@@ -1,6 +1,4 @@
-"""A tiny overhand library for learning tests: core.sim.scripted's four motions executed from a
-straight rope, one segment each (demo0-seg00..03). Replaying seg00..03 from seg00's start ties the
-knot (the overhand appears after seg02, "thread").
+"""Fixtures and helpers for learning tests on the tiny overhand library (tests/tiny_library.py).
 
 Import the fixture into a test module: ``from tests.core.tiny_library import tiny_library``.
 """
@@ -12,43 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from core.demos import DemoLibrary, Segment, read_library, stored, write_library
-from core.mdp import MDPParams, observe
+from core.demos import DemoLibrary, read_library
+from core.mdp import MDPParams
 from core.sim.state import RopeState
-from core.trajectory import GRIPPERS, BimanualTrajectory, GripperTrajectory
-
-
-def build_tiny_library(path: Path) -> DemoLibrary:
-    from core.sim.scripted import OVERHAND_STEPS
-    from core.sim.world import RopeWorld
-
-    params = MDPParams()
-    segments = []
-    with RopeWorld(params.rope) as world:
-        world.settle()
-        state = world.state()
-        for i, motion in enumerate(OVERHAND_STEPS):
-            raw = motion(state.nodes())
-            traj = BimanualTrajectory(**{g: GripperTrajectory(stored(raw.gripper(g).hmat_t44),
-                                                               stored(raw.gripper(g).opening_t)) for g in GRIPPERS})
-            segments.append(Segment(name=f"demo0-seg{i:02d}", task="overhand", step=i, demo=0, kind="demo", seed=0,
-                                    cloud_n3=stored(observe(state, params)), rope_nodes_k3=state.nodes(),
-                                    rope_state_l13=state.to_array(), trajectory=traj))
-            world.reset(state)
-            world.execute(traj)
-            world.settle()
-            state = world.state()
-    write_library(DemoLibrary(task="overhand", segments=segments), path)
-    return read_library(path)
-
-
-@pytest.fixture(scope="session")
-def tiny_library_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    # One file per session, shared by every module that imports these fixtures.
-    path = tmp_path_factory.getbasetemp() / "tiny_library.h5"
-    if not path.exists():
-        build_tiny_library(path)
-    return path
+from tests.tiny_library import build_tiny_library
 
 
 @pytest.fixture(scope="session")
@@ -68,4 +33,4 @@ def shifted(state: RopeState, dx: float, dy: float) -> RopeState:
     return RopeState.from_array(a, link_length=state.link_length)
 
 
-__all__ = ["build_tiny_library", "np", "shifted", "start_of", "tiny_library", "tiny_library_path"]
+__all__ = ["build_tiny_library", "np", "shifted", "start_of", "tiny_library"]

@@ -21,6 +21,8 @@ import httpx
 import pytest
 from playwright import sync_api
 
+from tests.tiny_library import SEGMENTS
+
 ROOT = Path(__file__).resolve().parents[2]
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader", "--disable-background-networking"]
@@ -143,17 +145,13 @@ def screenshot(page: Any, name: str) -> Path:
 
 # ---------------------------------------------------------------- labeling: a server with a tiny library
 
-TINY_SEGMENTS = ["demo0-seg00", "demo0-seg01", "demo0-seg02", "demo0-seg03"]  # seg00..02 tie the overhand
+TINY_SEGMENTS = SEGMENTS  # seg00..02 tie the overhand
 
 
 @pytest.fixture(scope="session")
-def tiny_library_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """tests/core/tiny_library's four scripted overhand segments (built once per session)."""
-    from tests.core.tiny_library import build_tiny_library
-
-    path = tmp_path_factory.mktemp("tiny") / "overhand_tiny.h5"
-    build_tiny_library(path)
-    return path
+def tiny_library_file(tiny_library_path: Path) -> Path:
+    """tests/tiny_library's four scripted overhand segments (built once per session)."""
+    return tiny_library_path
 
 
 def labeling_env(library: Path) -> dict[str, str]:

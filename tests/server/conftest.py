@@ -78,11 +78,9 @@ def wait_for_job(
 
 
 @pytest.fixture(scope="session")
-def tiny_library(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The four-segment overhand library of tests/server/tiny_library.py (built once per session, ~25 s)."""
-    from tests.server.tiny_library import build_tiny_library
-
-    return build_tiny_library(tmp_path_factory.mktemp("library") / "overhand_library.h5")
+def tiny_library(tiny_library_path: Path) -> Path:
+    """The four-segment overhand library of tests/tiny_library.py (built once per session)."""
+    return tiny_library_path
 
 
 def labeling_settings(library: Path, **overrides: Any) -> dict[str, Any]:

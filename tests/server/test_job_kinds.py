@@ -24,7 +24,6 @@ from db.models import (
     TrainedModel,
 )
 from server.jobs.kinds import start_seeds
-from tests.core.tiny_library import tiny_library_path  # noqa: F401  (session fixture)
 from tests.server.conftest import ClientFactory, wait_for_job
 
 FINISHED = {"succeeded", "failed", "cancelled", "interrupted"}
@@ -105,7 +104,7 @@ def test_start_seeds_avoid_the_benchmark_sets() -> None:
 
 
 @pytest.mark.slow  # ~2 min: builds the library (~40 s), labels, trains, evaluates one episode
-def test_auto_label_then_train_then_evaluate(make_client: ClientFactory, tiny_library_path: Path) -> None:  # noqa: F811
+def test_auto_label_then_train_then_evaluate(make_client: ClientFactory, tiny_library_path: Path) -> None:
     client = _app(make_client, tiny_library_path)
     factory = client.app.state.session_factory
     t0 = time.monotonic()
@@ -178,7 +177,7 @@ def test_auto_label_then_train_then_evaluate(make_client: ClientFactory, tiny_li
 
 
 @pytest.mark.slow  # ~40 s, mostly the library and spawned processes starting
-def test_cancel_evaluate_in_a_process_pool(make_client: ClientFactory, tiny_library_path: Path) -> None:  # noqa: F811
+def test_cancel_evaluate_in_a_process_pool(make_client: ClientFactory, tiny_library_path: Path) -> None:
     client = _app(make_client, tiny_library_path)
     job = _submit(client, "evaluate", task="overhand", policy="nn", states="seed:7", n=2, workers=2)
     deadline = time.monotonic() + 300

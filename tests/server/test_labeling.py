@@ -17,7 +17,7 @@ from sqlalchemy import create_engine, text
 from db.models import Candidate, Execution, Step
 from db.session import create_session_factory
 from tests.server.conftest import ClientFactory, labeling_settings, wait_for_candidates
-from tests.server.tiny_library import SEGMENTS
+from tests.tiny_library import SEGMENTS
 
 ALICE = {"X-Knotlab-Labeler": "alice"}
 BOB = {"X-Knotlab-Labeler": "bob"}

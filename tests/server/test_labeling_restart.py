@@ -12,7 +12,7 @@ import httpx
 import pytest
 
 from tests.server.test_restart import Server
-from tests.server.tiny_library import SEGMENTS
+from tests.tiny_library import SEGMENTS
 
 ALICE = {"X-Knotlab-Labeler": "alice"}
 

@@ -15,7 +15,7 @@ from db.models import Candidate, CandidateStatus
 from db.session import create_session_factory
 from server.viewer.bridge import connection_path
 from tests.server.conftest import ClientFactory, labeling_settings
-from tests.server.tiny_library import SEGMENTS
+from tests.tiny_library import SEGMENTS
 
 ALICE = {"X-Knotlab-Labeler": "alice"}
 

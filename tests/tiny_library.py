@@ -1,0 +1,39 @@
+"""A tiny overhand library for tests: core.sim.scripted's four motions executed from a settled
+straight rope, one segment each (``SEGMENTS`` = demo0-seg00..03). Replaying them in order from
+demo0-seg00's start state ties the knot (the overhand appears after seg02, "thread").
+
+Built once per test session by the ``tiny_library_path`` fixture of tests/conftest.py (~25 s).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from core.demos import DemoLibrary, Segment, read_library, stored, write_library
+from core.mdp import MDPParams, observe
+from core.trajectory import GRIPPERS, BimanualTrajectory, GripperTrajectory
+
+SEGMENTS = [f"demo0-seg{i:02d}" for i in range(4)]
+
+def build_tiny_library(path: Path) -> DemoLibrary:
+    from core.sim.scripted import OVERHAND_STEPS
+    from core.sim.world import RopeWorld
+
+    params = MDPParams()
+    segments = []
+    with RopeWorld(params.rope) as world:
+        world.settle()
+        state = world.state()
+        for i, motion in enumerate(OVERHAND_STEPS):
+            raw = motion(state.nodes())
+            traj = BimanualTrajectory(**{g: GripperTrajectory(stored(raw.gripper(g).hmat_t44),
+                                                               stored(raw.gripper(g).opening_t)) for g in GRIPPERS})
+            segments.append(Segment(name=f"demo0-seg{i:02d}", task="overhand", step=i, demo=0, kind="demo", seed=0,
+                                    cloud_n3=stored(observe(state, params)), rope_nodes_k3=state.nodes(),
+                                    rope_state_l13=state.to_array(), trajectory=traj))
+            world.reset(state)
+            world.execute(traj)
+            world.settle()
+            state = world.state()
+    write_library(DemoLibrary(task="overhand", segments=segments), path)
+    return read_library(path)
