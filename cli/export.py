@@ -1,8 +1,9 @@
-"""``knotlab export``: datasets out of the database (``labels``; ``library`` comes with the libraries)."""
+"""``knotlab export``: the labels out of the database (``labels``) and a demonstration library (``library``)."""
 
 from __future__ import annotations
 
 import argparse
+import shutil
 from pathlib import Path
 
 from cli.main import CliError
@@ -10,7 +11,7 @@ from cli.serve import database_url
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("export", help="export labels (and later libraries) to HDF5")
+    parser = subparsers.add_parser("export", help="export labels or a demonstration library to HDF5")
     what = parser.add_subparsers(dest="what", required=True, metavar="WHAT")
     labels = what.add_parser(
         "labels",
@@ -23,6 +24,28 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     labels.add_argument("--task", default=None, help="only this task (default: all)")
     labels.add_argument("--complete-only", action="store_true", help="only executions that ended in the knot")
     labels.set_defaults(func=run_labels)
+    library = what.add_parser("library", help="a demonstration library (the shipped one of a task, or FILE)")
+    source = library.add_mutually_exclusive_group(required=True)
+    source.add_argument("--task", help="the task whose shipped library to export")
+    source.add_argument("--library", type=Path, metavar="FILE", help="a library file to check and copy")
+    library.add_argument("--out", required=True, type=Path, metavar="FILE", help="HDF5 file to write")
+    library.set_defaults(func=run_library)
+
+
+def run_library(args: argparse.Namespace) -> int:
+    from core.datasets import data_path
+    from core.demos import read_library
+
+    try:
+        source = data_path(f"{args.task}_library.h5") if args.task else args.library
+        library = read_library(source)  # refuse to export a file that is not a readable library
+    except (FileNotFoundError, OSError, ValueError, KeyError) as error:
+        raise CliError(str(error)) from None
+    if not args.out.parent.exists():
+        raise CliError(f"directory {args.out.parent} does not exist")
+    shutil.copyfile(source, args.out)
+    print(f"wrote {args.out}: {len(library)} segments of task {library.task}")
+    return 0
 
 
 def run_labels(args: argparse.Namespace) -> int:

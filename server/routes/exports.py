@@ -1,4 +1,4 @@
-"""Dataset downloads. The demonstration-library export joins here with the libraries."""
+"""Dataset downloads: the labels (built from the database) and the demonstration libraries (the files served)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,8 @@ import tempfile
 from pathlib import Path
 from typing import Annotated
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, HTTPException, Query, Request
+from fastapi import Path as PathParam
 from fastapi.responses import FileResponse
 from starlette.background import BackgroundTask
 
@@ -49,3 +50,20 @@ def export_labels_h5(
     return FileResponse(
         path, media_type=HDF5_MEDIA_TYPE, filename=filename, background=BackgroundTask(path.unlink, missing_ok=True)
     )
+
+
+@router.get(
+    "/libraries/{task}.h5",
+    summary="Download a task's demonstration library as HDF5",
+    description="The library file the server labels against (layout: `core/demos.py`).",
+    response_class=FileResponse,
+    responses={200: {"content": {HDF5_MEDIA_TYPE: {}}, "description": "The HDF5 file"}, **error_responses(404)},
+)
+def export_library_h5(
+    request: Request, task: Annotated[str, PathParam(max_length=64, description="Task name, e.g. overhand.")]
+) -> FileResponse:
+    try:
+        loaded = request.app.state.labeling.libraries.get(task)
+    except LookupError as error:
+        raise HTTPException(status_code=404, detail=str(error)) from None
+    return FileResponse(loaded.path, media_type=HDF5_MEDIA_TYPE, filename=f"{loaded.name.replace('@', '-')}.h5")

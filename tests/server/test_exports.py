@@ -62,3 +62,25 @@ def test_cli_export_labels(client: TestClient, db_url: str, tmp_path: Path, caps
     with pytest.raises(CliError, match="no database at"):
         bad.func(bad)
     assert not missing.exists()
+
+
+def test_download_library(make_client, tiny_library: Path) -> None:  # type: ignore[no-untyped-def]
+    from tests.server.conftest import labeling_settings
+
+    client = make_client(**labeling_settings(tiny_library, viser_enabled=False))
+    response = client.get("/api/exports/libraries/overhand.h5")
+    assert response.status_code == 200 and response.content == tiny_library.read_bytes()
+    missing = client.get("/api/exports/libraries/figure_eight.h5")
+    assert missing.status_code == 404 and "figure_eight" in missing.json()["detail"]
+
+
+def test_cli_exports_a_library(tiny_library: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "copy.h5"
+    args = _parser().parse_args(["export", "library", "--library", str(tiny_library), "--out", str(out)])
+    assert args.func(args) == 0 and out.read_bytes() == tiny_library.read_bytes()
+    assert "4 segments of task overhand" in capsys.readouterr().out
+    not_a_library = tmp_path / "junk.h5"
+    not_a_library.write_bytes(b"not hdf5")
+    args = _parser().parse_args(["export", "library", "--library", str(not_a_library), "--out", str(out)])
+    with pytest.raises(CliError):
+        args.func(args)

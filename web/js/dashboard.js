@@ -300,32 +300,11 @@ function updateExportLink() {
   document.getElementById("export-labels").href = authUrl("/api/exports/labels.h5", { task: task || null, complete_only: complete ? "true" : null });
 }
 
-async function discoverLibraryExports() {
-  // The library export joins the API later; offer it when the server has it.
+function renderLibraryExports() {
+  // One download per task; a task without a loaded library answers 404 with the reason.
   const box = document.getElementById("export-libraries");
-  let spec;
-  try {
-    spec = await get("/openapi.json");
-  } catch {
-    return;
-  }
-  const paths = Object.keys(spec.paths ?? {}).filter((p) => p.startsWith("/api/") && /librar/i.test(p) && spec.paths[p].get && /export|\.h5|download/i.test(p));
-  if (!paths.length) {
-    box.replaceChildren(el("span", { class: "hint" }, "Library export: not available on this server yet."));
-    return;
-  }
-  const path = paths[0];
-  const param = (path.match(/\{([^}]+)\}/) || [])[1];
-  if (!param) {
-    box.replaceChildren(el("a", { class: "button", id: "export-library", href: authUrl(path), download: true }, "Download library (HDF5)"));
-    return;
-  }
-  let libraries = [];
-  try { libraries = await getAll("/api/libraries"); } catch { /* listing missing */ }
-  box.replaceChildren(...libraries.map((lib) => {
-    const value = /name/.test(param) ? lib.name : lib.id;
-    return el("a", { class: "button", href: authUrl(path.replace(`{${param}}`, encodeURIComponent(value))), download: true }, `Library ${lib.name} (HDF5)`);
-  }));
+  box.replaceChildren(...["overhand", "figure_eight"].map((task) =>
+    el("a", { class: "button", href: authUrl(`/api/exports/libraries/${task}.h5`), download: true }, `Library ${task} (HDF5)`)));
 }
 
 // ---------------------------------------------------------------- start
@@ -354,7 +333,7 @@ async function main() {
   await guard(loadKinds, "job kinds")();
   refreshJobs();
   guard(refreshLabels, "labels")();
-  discoverLibraryExports();
+  renderLibraryExports();
   setInterval(guard(refreshLabels, "labels"), 10000);
   setInterval(guard(refreshResults, "results"), 15000);
   document.body.dataset.ready = "1";
