@@ -23,7 +23,7 @@ from __future__ import annotations
 import logging
 import secrets
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -51,6 +51,7 @@ from server.jobs.retrain import on_execution_completed
 from server.labeling import sim_worker
 from server.labeling.events import EventBroker
 from server.labeling.libraries import LibraryRegistry, LoadedLibrary, component_dict
+from server.labeling.model_scores import ModelScorer, StepScores
 from server.labeling.simulator import SimulationService, state_digest
 from server.labeling.tasks import TaskInfo, perturbation_available, task_info
 from server.settings import Settings
@@ -73,6 +74,7 @@ class LabelingContext:
     simulator: SimulationService
     broker: EventBroker
     viewer: Any = None  # server.viewer.bridge.ViewerBridge, if running
+    scorer: ModelScorer = field(default_factory=ModelScorer)
 
     def changed(self, execution_id: int) -> None:
         """After a committed change of an execution: tell its pages and viewers."""
@@ -220,9 +222,28 @@ def current_view(session: Session, ctx: LabelingContext, execution_id: int) -> d
             "knot_type": analysis.knot_type,
             "n_crossings": analysis.n_crossings,
         },
-        "candidates": [_candidate_view(c, info.goal) for c in candidates],
+        "candidates": _with_scores([_candidate_view(c, info.goal) for c in candidates],
+                                   _step_scores(session, ctx, execution, step)),
         "progress": progress(candidates),
     }
+
+
+def _step_scores(session: Session, ctx: LabelingContext, execution: Execution, step: Step) -> StepScores | None:
+    lib = ctx.libraries.by_row_id(execution.library_id)
+    if lib is None or step.cloud_xyz is None or len(step.cloud_xyz) < 4:
+        return None
+    try:
+        return ctx.scorer.scores(session, task=execution.task, library=lib, step_id=step.id, cloud_n3=step.cloud_xyz)
+    except (ValueError, KeyError) as error:  # a model this library cannot rebuild: label on without scores
+        log.warning("cannot score step %d with the newest %s model: %s", step.id, execution.task, error)
+        return None
+
+
+def _with_scores(views: list[dict[str, Any]], scores: StepScores | None) -> list[dict[str, Any]]:
+    for view in views:
+        view["q_value"] = None if scores is None else scores.q_by_segment.get(view["segment"])
+        view["model_pick"] = scores is not None and scores.pick == view["segment"]
+    return views
 
 
 def _task_info_or_default(execution: Execution) -> TaskInfo:

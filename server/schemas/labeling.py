@@ -77,6 +77,8 @@ class CandidatePublic(BaseModel):
     error: str | None
     sim_seconds: float | None
     has_replay: bool
+    q_value: float | None = Field(default=None, description="Q of the newest trained model of the task (null: none).")
+    model_pick: bool = Field(default=False, description="The newest model's choice at this step.")
 
 
 class StateView(BaseModel):

@@ -219,3 +219,31 @@ def test_bad_input_concurrent_labelers_and_two_tabs(lab: TestClient, db_url: str
     resampled = lab.post(f"/api/executions/{b}/resample", json={"seed": 11}, headers=BOB).json()
     assert resampled["execution"]["seed"] == 11 and resampled["step"] == 0
     assert {c["status"] for c in resampled["candidates"]} == {"pending"}  # old outcomes are gone
+
+
+def test_candidates_show_the_newest_models_q_values(lab: TestClient, tiny_library: Path) -> None:
+    from core.demos import read_library
+    from core.features import FeatureExtractor
+    from core.mmqe import MMQEParams, QModel
+    from db.models import Library, TrainedModel
+
+    eid = lab.post("/api/executions", json=START, headers=ALICE).json()["id"]
+    before = lab.get(f"/api/executions/{eid}/current").json()["candidates"]
+    assert all(c["q_value"] is None and not c["model_pick"] for c in before)  # no model yet
+
+    library = read_library(tiny_library)
+    extractor = FeatureExtractor(library, "bias_cost")
+    # A model that prefers the third segment whatever the state: its bias weight dominates.
+    weights = np.zeros(len(extractor.feature_names))
+    weights[2] = 5.0
+    model = QModel(weights, tuple(extractor.feature_names), MMQEParams(), provenance={"features": extractor.spec()})
+    with lab.app.state.session_factory() as session:
+        library_id = session.query(Library.id).one()[0]
+        session.add(TrainedModel(task="overhand", feature_set="bias_cost", C=100.0, D=1.0, weights=weights,
+                                 parameters={"qmodel": model.to_dict()}, library_id=library_id))
+        session.commit()
+    after = lab.get(f"/api/executions/{eid}/current").json()["candidates"]
+    assert all(isinstance(c["q_value"], float) for c in after)
+    assert [c["segment"] for c in after if c["model_pick"]] == [SEGMENTS[2]]
+    best = max(after, key=lambda c: c["q_value"])
+    assert best["segment"] == SEGMENTS[2]
