@@ -24,6 +24,7 @@ from core.sim.cloud import observe_rope
 from core.sim.params import OVERHAND_ROPE, RopeParams
 from core.sim.result import ExecutionResult
 from core.sim.state import RopeState
+from core.trajectory import BimanualTrajectory
 from core.transfer import TransferParams, transfer_trajectory
 
 if TYPE_CHECKING:
@@ -118,24 +119,31 @@ class Transition:
         transferred = transfer_trajectory(segment.trajectory, reg, params=p.transfer)
         if not transferred.feasible:
             return unchanged("infeasible", reg.cost)
-        world = self._get_world()
-        world.reset(state)
-        result = world.execute(transferred.trajectory, record_every=p.record_every)
-        world.settle()
-        next_state = world.state()
-        info = analyze(next_state.nodes())
-        failure: FailureCause | None = None
-        if result.diagnostics.exploded:
-            failure = "exploded"
-        elif result.diagnostics.left_table or not world.on_table():
-            failure = "off_table"
-        elif result.misgrasp:
-            failure = "misgrasp"
-        next_cloud = observe(next_state, p)
-        if failure is None and len(next_cloud) < p.min_cloud_points:
-            failure = "cloud_too_small"
-        return Outcome(segment.name, next_state, next_cloud, info.knot_type, info.n_crossings, failure, reg.cost,
-                       time.perf_counter() - t0, result)
+        return execute_trajectory(self._get_world(), state, transferred.trajectory, params=p, action=segment.name,
+                                  registration_cost=reg.cost, t0=t0)
+
+
+def execute_trajectory(world: RopeWorld, state: RopeState, traj: BimanualTrajectory, *, params: MDPParams,
+                       action: str, registration_cost: float = 0.0, t0: float | None = None) -> Outcome:
+    """Execute ``traj`` as given from ``state`` in ``world`` (full rebuild first), settle, classify."""
+    t0 = time.perf_counter() if t0 is None else t0
+    world.reset(state)
+    result = world.execute(traj, record_every=params.record_every)
+    world.settle()
+    next_state = world.state()
+    info = analyze(next_state.nodes())
+    failure: FailureCause | None = None
+    if result.diagnostics.exploded:
+        failure = "exploded"
+    elif result.diagnostics.left_table or not world.on_table():
+        failure = "off_table"
+    elif result.misgrasp:
+        failure = "misgrasp"
+    next_cloud = observe(next_state, params)
+    if failure is None and len(next_cloud) < params.min_cloud_points:
+        failure = "cloud_too_small"
+    return Outcome(action, next_state, next_cloud, info.knot_type, info.n_crossings, failure, registration_cost,
+                   time.perf_counter() - t0, result)
 
 
 def step(state: RopeState, segment: Segment, *, params: MDPParams | None = None) -> Outcome:

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import abc
 import dataclasses
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -37,7 +36,7 @@ import numpy as np
 
 from core.demos import stored
 from core.knots import KnotType, analyze
-from core.mdp import FailureCause, MDPParams, Outcome, observe
+from core.mdp import MDPParams, Outcome, execute_trajectory, observe
 from core.sim.motions import MotionLimits, MotionPlan, Waypoint, park, top_down
 from core.sim.params import RopeParams
 from core.sim.state import RopeState
@@ -145,26 +144,9 @@ def as_stored(traj: BimanualTrajectory) -> BimanualTrajectory:
 
 def execute(world: RopeWorld, state: RopeState, traj: BimanualTrajectory, *, params: MDPParams,
             action: str = "teacher") -> Outcome:
-    """Execute ``traj`` from ``state`` like ``core.mdp.Transition`` does after registration (reset,
-    execute, settle, classify failures). ``traj`` is used as given: round it with ``as_stored``."""
-    t0 = time.perf_counter()
-    world.reset(state)
-    result = world.execute(traj, record_every=params.record_every)
-    world.settle()
-    next_state = world.state()
-    info = analyze(next_state.nodes())
-    failure: FailureCause | None = None
-    if result.diagnostics.exploded:
-        failure = "exploded"
-    elif result.diagnostics.left_table or not world.on_table():
-        failure = "off_table"
-    elif result.misgrasp:
-        failure = "misgrasp"
-    next_cloud = observe(next_state, params)
-    if failure is None and len(next_cloud) < params.min_cloud_points:
-        failure = "cloud_too_small"
-    return Outcome(action, next_state, next_cloud, info.knot_type, info.n_crossings, failure, 0.0,
-                   time.perf_counter() - t0, result)
+    """Execute ``traj`` from ``state`` like ``core.mdp.Transition`` does after registration.
+    ``traj`` is used as given: round it with ``as_stored``."""
+    return execute_trajectory(world, state, traj, params=params, action=action)
 
 
 def run_script(script: KnotScript, params: Any, state: RopeState, world: RopeWorld, *,
