@@ -52,19 +52,18 @@ class FigureEightParams:
     """One figure-eight demonstration's recipe (step 0 in rope-frame metres for a 1.4 m rope; steps 1-3
     in metres and rope links relative to the crossings)."""
 
-    apex_fraction: float = 0.6
-    apex_xy: tuple[float, float] = (0.06, 0.12)
+    apex_fraction: float = 0.55
+    apex_xy: tuple[float, float] = (-0.1, 0.15)
     loop_lift: float = 0.05
     end_inset: int = 2
-    end_xy: tuple[float, float] = (0.25, 0.12)  # where the end is carried with the apex
     swing_lift: float = 0.06
-    swing_via: tuple[tuple[float, float], ...] = ((0.2, 0.25), (0.03, 0.27), (-0.08, 0.15))
-    cross_xy: tuple[float, float] = (-0.08, -0.05)
-    tail_xy: tuple[float, float] = (-0.2, -0.22)
-    wrap_offset: int = 4  # crossing B: this many links before A on the standing part
-    wrap_reach: float = 0.1  # the end is dragged from this far on one side of B to this far beyond
+    swing_via: tuple[tuple[float, float], ...] = ((0.1, 0.3), (-0.1, 0.32), (-0.28, 0.18))
+    cross_xy: tuple[float, float] = (-0.3, -0.06)
+    tail_xy: tuple[float, float] = (-0.45, -0.2)
+    wrap_offset: int = 3  # crossing B: this many links before A on the standing part
+    wrap_reach: float = 0.06  # the end is dragged from this far on one side of B to this far beyond
     thread_offset: int = 4  # crossing D: this many links after A on the standing part
-    thread_reach: float = 0.12
+    thread_reach: float = 0.1
     tent: float = 0.07
     low: float = 0.012
     over: float = 0.08
@@ -96,15 +95,14 @@ class FigureEightScript(KnotScript):
             apex_fraction=float(n.apex_fraction + u(-0.01, 0.01)),
             apex_xy=_jitter(n.apex_xy, rng, 0.02),
             loop_lift=float(u(0.04, 0.06)),
-            end_xy=_jitter(n.end_xy, rng, 0.02),
             swing_lift=float(u(0.05, 0.07)),
             swing_via=tuple(_jitter(xy, rng, 0.02) for xy in n.swing_via),
             cross_xy=_jitter(n.cross_xy, rng, 0.02),
             tail_xy=_jitter(n.tail_xy, rng, 0.02),
-            wrap_offset=int(rng.integers(3, 6)),
-            wrap_reach=float(u(0.09, 0.11)),
+            wrap_offset=int(rng.integers(3, 5)),
+            wrap_reach=float(u(0.05, 0.07)),
             thread_offset=int(rng.integers(3, 6)),
-            thread_reach=float(u(0.11, 0.13)),
+            thread_reach=float(u(0.09, 0.11)),
             tent=float(u(0.06, 0.08)),
             low=float(u(0.011, 0.013)),
             over=float(u(0.07, 0.09)),
@@ -177,7 +175,8 @@ def make_loop(nodes_n3: np.ndarray, p: FigureEightParams = NOMINAL) -> BimanualT
     pa, ya = nodes[ka], tangent_yaw(nodes, ka)
     pe, ye = nodes[ke], tangent_yaw(nodes, ke)
     apex = f.to_world(p.apex_xy, p.loop_lift)
-    end_carried = f.to_world(p.end_xy, p.loop_lift)
+    end_carried = pe + (apex - pa)  # the end keeps its offset from the apex
+    end_carried[2] = p.loop_lift
     plan = new_plan()
     plan.move_both(l=[approach(pa, ya)], r=[approach(pe, ye)], limits=FREE_LIMITS)
     plan.move_both(l=grasp(pa, ya, p.loop_lift), r=grasp(pe, ye, p.loop_lift))

@@ -50,7 +50,6 @@ class LiveServer:
         self.env = {
             **os.environ,
             "KNOTLAB_DATABASE_URL": db_url,
-            "KNOTLAB_EXTRA_JOB_MODULES": "tests.e2e.job_kinds",
             "KNOTLAB_JOB_POLL_SECONDS": "0.1",
             "KNOTLAB_JOB_PROGRESS_SECONDS": "0.1",
             "KNOTLAB_VISER": "0",  # the labeling servers turn it on (labeling_env)

@@ -1,94 +1,167 @@
-"""The dashboard in a real browser: label counts, a training job started from the page with live
-progress and then its result (model, chart, paper table), cancelling a job, the export link."""
+"""The dashboard in a real browser, against the real job kinds and the tiny 4-segment library: label
+counts of executions labelled on that library, a real ``train`` job started from the page with live
+progress and then its model, a real ``evaluate`` of that model (chart, learning curve, paper table),
+cancelling a job, the export link."""
 
 from __future__ import annotations
 
+import datetime as dt
 import re
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import httpx
 import pytest
 from playwright.sync_api import expect
+from sqlalchemy import select
+from sqlalchemy.orm import Session
 
-from db.migrate import upgrade_to_head
+from core.demos import read_library
+from core.tasks import get_task
+from db.models import Execution, ExecutionSource, ExecutionStatus, Labeler, Library, Step
 from db.session import create_db_engine, create_session_factory
-from tests.db.sample_data import populate
-from tests.e2e.conftest import LiveServer, PageFactory, screenshot
+from server.labeling.libraries import sha256_of
+from tests.e2e.conftest import TINY_SEGMENTS, LiveServer, PageFactory, screenshot
+
+JOB_TIMEOUT = 180_000  # ms: a job process imports numba/cvxpy and simulates on a shared 2-core machine
+
+
+def add_tiny_execution(session: Session, library_path: Path, *, labeler: str, n_committed: int) -> Execution:
+    """An execution labelled on the tiny library as an expert does: step k is the start state of
+    segment k with action segment k; 3 actions tie the overhand (complete), fewer leave it in progress.
+    The step after the last committed one is the uncommitted current step."""
+    library = read_library(library_path)
+    # The row the server made when it loaded the library (named as server.labeling.libraries names it).
+    name = f"{library_path.stem}@{sha256_of(library_path)[:12]}"
+    row = session.scalars(select(Library).where(Library.name == name)).one()
+    labeler_row = session.scalars(select(Labeler).where(Labeler.name == labeler)).one()
+    complete = n_committed == 3
+    start = dt.datetime(2025, 1, 1, 12, tzinfo=dt.UTC)
+    execution = Execution(task="overhand", seed=None, library_id=row.id,
+                          initial_state=library[TINY_SEGMENTS[0]].rope_state_l13,
+                          status=ExecutionStatus.COMPLETE if complete else ExecutionStatus.IN_PROGRESS,
+                          source=ExecutionSource.HUMAN, step_limit=get_task("overhand").max_actions,
+                          labeler_id=labeler_row.id, knot_type="overhand" if complete else None,
+                          finished_at=start + dt.timedelta(minutes=n_committed) if complete else None)
+    for k in range(n_committed + 1):
+        segment = library[TINY_SEGMENTS[k]]
+        step = Step(index=k, state=segment.rope_state_l13, cloud_xyz=segment.cloud_n3)
+        if k < n_committed:
+            step.action = TINY_SEGMENTS[k]
+            step.result_is_knot = complete and k == n_committed - 1
+            step.labeler_id = labeler_row.id
+            step.committed_at = start + dt.timedelta(minutes=k)
+        execution.steps.append(step)
+    session.add(execution)
+    session.commit()
+    return execution
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
-    """A server whose database already holds alice, bob and three labelled executions."""
+def server(tmp_path_factory: pytest.TempPathFactory, tiny_library_file: Path) -> Iterator[LiveServer]:
+    """A server with the tiny library loaded for overhand; alice labelled one execution to the knot,
+    bob has one in progress (2 of 3 actions)."""
     tmp: Path = tmp_path_factory.mktemp("dashboard")
-    db_url = f"sqlite:///{tmp / 'dashboard.db'}"
-    upgrade_to_head(db_url)
-    engine = create_db_engine(db_url)
-    with create_session_factory(engine)() as session:
-        populate(session)
-    engine.dispose()
-    live = LiveServer(db_url, tmp / "server.log")
-    live.start()
-    yield live
-    live.stop()
+    live = LiveServer(f"sqlite:///{tmp / 'dashboard.db'}", tmp / "server.log",
+                      env={"KNOTLAB_LIBRARY_PATHS": f"overhand={tiny_library_file}"})
+    live.start(timeout=120)
+    try:
+        with live.api() as api:
+            for name in ("alice", "bob"):
+                assert api.post("/api/labelers", json={"name": name}).status_code == 201
+        engine = create_db_engine(live.db_url)
+        with create_session_factory(engine)() as session:
+            add_tiny_execution(session, tiny_library_file, labeler="alice", n_committed=3)
+            add_tiny_execution(session, tiny_library_file, labeler="bob", n_committed=2)
+        engine.dispose()
+        yield live
+    finally:
+        live.stop()
+
+
+def fill_job_form(page: Any, kind: str, **params: str) -> None:
+    """Choose the job kind, then set its parameters' fields (selects by their option's text)."""
+    page.select_option("#job-kind", kind)
+    for name, value in params.items():
+        field = page.locator(f"#param-{name}")
+        if field.evaluate("(e) => e.tagName") == "SELECT":
+            field.select_option(label=value)
+        else:
+            field.fill(value)
 
 
 def test_label_counts_and_executions(server: LiveServer, new_page: PageFactory) -> None:
     page = new_page(labeler="alice")
     page.goto(f"{server.url}/dashboard")
-    rows = page.locator("#labels-table tbody tr")
-    # overhand/alice: 3 actions, 1 complete; overhand/bob: 2 actions, 1 in progress; figure_eight/bob: 4, 1 complete.
-    expect(page.locator('#labels-table tr[data-task="overhand"][data-labeler="alice"] td').nth(2)).to_have_text("3")
-    expect(page.locator('#labels-table tr[data-task="overhand"][data-labeler="bob"] td').nth(4)).to_have_text("1")
-    expect(page.locator('#labels-table tr[data-task="figure_eight"][data-labeler="bob"] td').nth(2)).to_have_text("4")
-    expect(rows.last).to_contain_text("9")  # the total of committed actions
-    expect(page.locator("#executions-table tbody tr")).to_have_count(3)
+    # overhand/alice: 3 actions, 1 complete; overhand/bob: 2 actions, 1 in progress.
+    alice = page.locator('#labels-table tr[data-task="overhand"][data-labeler="alice"] td')
+    expect(alice.nth(2)).to_have_text("3")
+    expect(alice.nth(3)).to_have_text("1")
+    bob = page.locator('#labels-table tr[data-task="overhand"][data-labeler="bob"] td')
+    expect(bob.nth(2)).to_have_text("2")
+    expect(bob.nth(4)).to_have_text("1")
+    expect(page.locator("#labels-table tbody tr").last).to_contain_text("5")  # the total of committed actions
+    expect(page.locator("#executions-table tbody tr")).to_have_count(2)
     resume = page.locator("#executions-table tbody a", has_text="resume")
     expect(resume).to_have_attribute("href", re.compile(r"/label\?execution=\d+"))
     assert page.errors == [] or all("Failed to load resource" in e for e in page.errors), page.errors
 
 
-def test_start_a_training_job_see_progress_then_result(server: LiveServer, new_page: PageFactory) -> None:
+def test_train_from_the_page_then_evaluate_the_model(server: LiveServer, new_page: PageFactory) -> None:
     page = new_page(labeler="alice")
     page.goto(f"{server.url}/dashboard")
-    expect(page.locator("#job-kind option[value=e2e_train]")).to_have_count(1)
-    page.select_option("#job-kind", "e2e_train")
+    expect(page.locator("#job-kind option[value=train]")).to_have_count(1)
+    page.select_option("#job-kind", "train")
     expect(page.locator("#param-C")).to_have_value("100")  # the form follows the kind's schema
-    page.fill("#param-seconds", "4")
-    page.fill("#param-C", "30")
+    fill_job_form(page, "train", task="overhand", features="bias_cost", C="100", D="1")
     page.click("#job-submit")
     job_row = page.locator("#jobs-table tbody tr").first
-    expect(job_row).to_have_attribute("data-kind", "e2e_train")
-    # Live progress: the bar moves strictly between 0 and 1 while it runs.
-    page.wait_for_function(
-        "() => { const p = document.querySelector('#jobs-table tbody tr progress');"
-        " return p && p.value > 0 && p.value < 1; }",
-        timeout=20000,
-    )
-    expect(job_row).to_have_attribute("data-status", "running")
+    expect(job_row).to_have_attribute("data-kind", "train")
+    expect(job_row).to_have_attribute("data-status", "running", timeout=JOB_TIMEOUT)
+    expect(job_row.locator(".progress-cell .hint")).to_have_text(re.compile(r"\S"), timeout=JOB_TIMEOUT)
     screenshot(page, "dashboard-job-running")
-    expect(job_row).to_have_attribute("data-status", "succeeded", timeout=30000)
+    expect(job_row).to_have_attribute("data-status", "succeeded", timeout=JOB_TIMEOUT)
     expect(job_row.locator("progress")).to_have_attribute("value", "1")
-    # ... and then the result: a model with its parameters, the success chart, the paper table.
-    expect(page.locator("#models-table tbody tr[data-model]")).to_have_count(1, timeout=10000)
-    expect(page.locator("#models-table tbody tr[data-model] td").nth(4)).to_have_text("30")
-    expect(page.locator("#success-chart svg rect.bar")).to_have_count(1)
+    expect(job_row.locator(".progress-cell .hint")).to_contain_text("1 executions, 3 states")
+    result = job_row.locator(".result-cell")
+    expect(result).to_contain_text(re.compile(r"model_id=\d+"))
+    model_id = re.search(r"model_id=(\d+)", result.text_content() or "").group(1)  # type: ignore[union-attr]
+    # ... and the model in the models list, with the parameters it was trained with.
+    model = page.locator(f'#models-table tbody tr[data-model="{model_id}"] td')
+    expect(model.nth(2)).to_have_text("overhand", timeout=10_000)
+    expect(model.nth(3)).to_have_text("bias_cost")
+    expect(model.nth(4)).to_have_text("100")
+    expect(model.nth(5)).to_have_text("1")
+    expect(model.nth(7)).to_have_text("3")  # labelled steps
+
+    # Evaluate that model on one freshly drawn state: a success bar, a learning-curve point, the paper table.
+    fill_job_form(page, "evaluate", task="overhand", policy="reactive", model_id=model_id, states="seed:7", n="1",
+                  workers="1")
+    page.click("#job-submit")
+    eval_row = page.locator("#jobs-table tbody tr").first
+    expect(eval_row).to_have_attribute("data-kind", "evaluate")
+    expect(eval_row).to_have_attribute("data-status", "succeeded", timeout=JOB_TIMEOUT)
+    expect(eval_row.locator(".result-cell")).to_have_attribute("title", re.compile(f'"model_id":{model_id}\\b'))
+    expect(page.locator("#success-chart svg rect.bar")).to_have_count(1, timeout=10_000)
     expect(page.locator("#learning-chart svg circle")).to_have_count(1)
-    expect(page.locator("#paper-table tbody")).to_contain_text("70.0%")
+    expect(page.locator("#paper-table tbody")).to_contain_text(re.compile(r"reactive.*\d+\.\d% \[\d+%, \d+%\] \(1\)"))
     page.locator("#h-results").scroll_into_view_if_needed()
     screenshot(page, "dashboard-results")
+    assert page.errors == [] or all("Failed to load resource" in e for e in page.errors), page.errors
 
 
 def test_cancel_a_job(server: LiveServer, new_page: PageFactory) -> None:
     page = new_page(labeler="bob")
     page.goto(f"{server.url}/dashboard")
-    page.select_option("#job-kind", "e2e_train")
-    page.fill("#param-seconds", "30")
+    # The nearest-neighbour policy on 20 states, in this process: minutes, unless cancelled.
+    fill_job_form(page, "evaluate", task="overhand", policy="nn", states="seed:11", n="20", workers="1")
     page.click("#job-submit")
     row = page.locator("#jobs-table tbody tr").first
-    expect(row).to_have_attribute("data-status", "running", timeout=20000)
+    expect(row).to_have_attribute("data-kind", "evaluate")
+    expect(row).to_have_attribute("data-status", "running", timeout=JOB_TIMEOUT)
     row.get_by_role("button", name="Cancel").click()
-    expect(row).to_have_attribute("data-status", "cancelled", timeout=20000)
+    expect(row).to_have_attribute("data-status", "cancelled", timeout=30_000)
     expect(row.get_by_role("button", name="Rerun")).to_be_visible()
 
 
