@@ -188,5 +188,5 @@ OVERHAND_ROPE = RopeParams()
 FIGURE_EIGHT_ROPE = RopeParams(n_links=80, radius=0.008, mass=0.1, bend_max_force=0.002)
 DEFAULT_SIM = SimParams()
 DEFAULT_GRIPPER = GripperParams()
-FIGURE_EIGHT_GRIPPER = GripperParams(max_force=1.5)  # the same force / rope weight as the default
+FIGURE_EIGHT_GRIPPER = GripperParams(max_force=1.5)  # a firmer grip for carrying the long rope through the air
 TABLE = TableParams()

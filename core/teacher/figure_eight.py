@@ -8,7 +8,10 @@ move: a gripper holding the rope anywhere else would drag the tail behind it ove
 0. ``make_loop``: the left gripper takes the rope at ``apex_fraction`` and the right gripper the end;
    both carry up-left, the left one lays the apex at ``apex_xy`` and keeps *pinning* it there while
    the right one swings the end over the top of the hook, down across the standing part (crossing A,
-   end on top) and on down-left to ``tail_xy``: a loop with a long tail (~30 links).
+   end on top) and on down-left to ``tail_xy``. In practice the loop comes out long (~45 links, the
+   hook drags standing rope with it) and the tail after A short (~10-14 links): enough for the
+   wrap and the thread only because both drag the end a short way (``wrap_reach``,
+   ``thread_reach``); a shorter tail is the main failure (the end is pulled back out, see below).
 1. ``wrap``: the left gripper lifts the standing part ``wrap_offset`` links before crossing A (away
    from the loop) into a tent; the right gripper drags the end low from the tail side under the tent
    to the loop's side of the standing part (crossing B, end under).
@@ -17,6 +20,13 @@ move: a gripper holding the rope anywhere else would drag the tail behind it ove
    drags it low out under the tent (crossings C, end over, and D, end under): four alternating
    crossings, a figure-eight.
 3. ``tighten``: both grippers take the ends and pull them ``pull`` apart, slowly, then release.
+
+``check`` verifies the crossing structure after each step (``_loop_crossing``: one crossing, end on
+top; ``_wrapped``: A plus B with the end under, B before A on the standing part; then the
+figure-eight by its Alexander polynomial). Measured with ``benchmarks/teacher_success.py --task
+figure_eight`` (sampled parameters, perturbed starts): most failures are the wrap (the short tail
+does not reach under the tent and the standing part slides, leaving 1 or 3+ crossings) and the
+thread (the end slips out of the gripper: extra crossings, no knot).
 """
 
 from __future__ import annotations
@@ -60,10 +70,10 @@ class FigureEightParams:
     swing_via: tuple[tuple[float, float], ...] = ((0.1, 0.3), (-0.1, 0.32), (-0.28, 0.18))
     cross_xy: tuple[float, float] = (-0.3, -0.06)
     tail_xy: tuple[float, float] = (-0.45, -0.2)
-    wrap_offset: int = 3  # crossing B: this many links before A on the standing part
-    wrap_reach: float = 0.06  # the end is dragged from this far on one side of B to this far beyond
+    wrap_offset: int = 4  # crossing B: this many links before A on the standing part
+    wrap_reach: float = 0.1  # the end is dragged from this far on one side of B to this far beyond
     thread_offset: int = 4  # crossing D: this many links after A on the standing part
-    thread_reach: float = 0.1
+    thread_reach: float = 0.12
     tent: float = 0.07
     low: float = 0.012
     over: float = 0.08
@@ -89,6 +99,9 @@ class FigureEightScript(KnotScript):
         return NOMINAL
 
     def sample_params(self, rng: np.random.Generator) -> FigureEightParams:
+        """Ranges around ``NOMINAL`` (apex fraction +-0.01, step-0 targets +-2 cm per axis, offsets 3-5
+        links, reaches +-1 cm, heights and pull as below). Validated only as a whole: the success rate
+        with these samples is what ``benchmarks/teacher_success.py`` reports, not per parameter."""
         u = rng.uniform
         n = NOMINAL
         return FigureEightParams(
@@ -99,10 +112,10 @@ class FigureEightScript(KnotScript):
             swing_via=tuple(_jitter(xy, rng, 0.02) for xy in n.swing_via),
             cross_xy=_jitter(n.cross_xy, rng, 0.02),
             tail_xy=_jitter(n.tail_xy, rng, 0.02),
-            wrap_offset=int(rng.integers(3, 5)),
-            wrap_reach=float(u(0.05, 0.07)),
+            wrap_offset=int(rng.integers(3, 6)),
+            wrap_reach=float(u(0.09, 0.11)),
             thread_offset=int(rng.integers(3, 6)),
-            thread_reach=float(u(0.09, 0.11)),
+            thread_reach=float(u(0.11, 0.13)),
             tent=float(u(0.06, 0.08)),
             low=float(u(0.011, 0.013)),
             over=float(u(0.07, 0.09)),
