@@ -15,7 +15,7 @@ from core.teacher import get_script
 from core.teacher.base import execute
 from core.teacher.library import LIBRARY_SPECS, run_demo_attempt
 
-SHIPPED = ["overhand"]
+SHIPPED = ["overhand", "figure_eight"]
 
 
 def _library(task):

@@ -88,7 +88,7 @@ def test_draw_seeds_prefix_stable():
     assert draw_seeds(5, 3) != draw_seeds(6, 3)
 
 
-@pytest.mark.parametrize("task", ["overhand"])
+@pytest.mark.parametrize("task", ["overhand", "figure_eight"])
 def test_shipped_state_sets_are_reproducible(task, world):
     from core.datasets import data_path
     from core.demos import read_library
@@ -100,6 +100,7 @@ def test_shipped_state_sets_are_reproducible(task, world):
     for s in (*ev.states[:5], *ho.states[:5]):
         assert crossing_count(s.nodes()) == 0
     lib = read_library(data_path(TASKS[task].library_file))
-    again = build_state_set(task, EVAL_SEED, 2, library=lib, world=world)
+    # The module's world holds the overhand rope; other tasks build their own.
+    again = build_state_set(task, EVAL_SEED, 2, library=lib, world=world if task == "overhand" else None)
     assert again.sources == ev.sources[:2]
     assert all(a.equals(b) for a, b in zip(again.states, ev.states[:2], strict=True))
