@@ -111,6 +111,8 @@ async def proxy_websocket(websocket: WebSocket, execution_id: int, view_key: str
         for task in tasks:
             task.cancel()
         await asyncio.gather(*tasks, return_exceptions=True)
-        await upstream.close()
+        # viser may not answer the closing handshake promptly: never let a gone page hold the handler.
+        with contextlib.suppress(TimeoutError, websockets.WebSocketException, OSError):
+            await asyncio.wait_for(upstream.close(), timeout=2.0)
         with contextlib.suppress(RuntimeError):
             await websocket.close()
