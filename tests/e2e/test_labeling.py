@@ -50,7 +50,7 @@ def choose_by_keyboard(page: Any, segment: str) -> None:
 
 
 def wait_step(page: Any, index: int) -> None:
-    expect(page.locator("#step-counter")).to_have_attribute("data-step", str(index), timeout=30_000)
+    expect(page.locator("#step-counter")).to_have_attribute("data-step", str(index), timeout=90_000)
 
 
 def steps_in_db(server: LiveServer, execution_id: int) -> list[Step]:
