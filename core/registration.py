@@ -60,7 +60,7 @@ from typing import Literal, overload
 
 import numpy as np
 
-from core.tps import ROT_COEF, TPS, TPSSolver
+from core.tps import ROT_COEF, TPS, TPSSolver, as_points
 from core.tps_rpm_kernel import tps_rpm_bij_batch, tps_rpm_bij_batch_serial
 
 COMPONENT_NAMES: tuple[str, str, str, str] = ("forward_fit", "backward_fit", "bending_f", "bending_g")
@@ -141,14 +141,7 @@ class UnitBox:
 
 def check_cloud(cloud: np.ndarray, name: str = "cloud") -> np.ndarray:
     """Validate a point cloud (n, 3), n >= 4, finite, distinct points; returns it as float64."""
-    arr = np.asarray(cloud, dtype=np.float64)
-    if arr.ndim != 2 or arr.shape[1] != 3:
-        raise ValueError(f"{name} must have shape (n, 3), got {arr.shape}")
-    if arr.shape[0] < MIN_POINTS:
-        raise ValueError(f"{name} needs at least {MIN_POINTS} points, got {arr.shape[0]}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} contains NaN or inf")
-    return arr
+    return as_points(cloud, name, min_points=MIN_POINTS)
 
 
 def unscale_tps(tps_scaled: TPS, src: UnitBox, dst: UnitBox, x_world_n3: np.ndarray) -> TPS:

@@ -56,7 +56,7 @@ def _single_thread_blas() -> Iterator[None]:
         yield
 
 
-def _as_points(x: np.ndarray, name: str, *, min_points: int = 1) -> np.ndarray:
+def as_points(x: np.ndarray, name: str, *, min_points: int = 1) -> np.ndarray:
     arr = np.asarray(x, dtype=np.float64)
     if arr.ndim != 2 or arr.shape[1] != 3:
         raise ValueError(f"{name} must have shape (n, 3), got {arr.shape}")
@@ -151,7 +151,7 @@ class TPS:
 
     def transform_points(self, x_ma: np.ndarray) -> np.ndarray:
         """f(x) for points ``x_ma`` (m, 3) -> (m, 3)."""
-        x = _as_points(x_ma, "x_ma", min_points=0)
+        x = as_points(x_ma, "x_ma", min_points=0)
         return tps_kernel(x, self.x_na) @ self.w_ng + x @ self.lin_ag + self.trans_g
 
     def jacobian(self, x_ma: np.ndarray) -> np.ndarray:
@@ -159,7 +159,7 @@ class TPS:
 
         The kernel's gradient -(x - x_n)/|x - x_n| is taken as 0 exactly at a centre (its cone tip).
         """
-        x = _as_points(x_ma, "x_ma", min_points=0)
+        x = as_points(x_ma, "x_ma", min_points=0)
         diff_mna = x[:, None, :] - self.x_na[None, :, :]
         dist_mn = -tps_kernel(x, self.x_na)
         unit_mna = np.divide(diff_mna, dist_mn[:, :, None], out=np.zeros_like(diff_mna),
@@ -224,8 +224,8 @@ def fit_tps(
 
     Minimises the objective in the module docstring exactly (a dense (n+4)-sized solve).
     """
-    x = _as_points(x_na, "x_na", min_points=1)
-    y = _as_points(y_ng, "y_ng", min_points=1)
+    x = as_points(x_na, "x_na", min_points=1)
+    y = as_points(y_ng, "y_ng", min_points=1)
     if y.shape != x.shape:
         raise ValueError(f"y_ng must have shape {x.shape}, got {y.shape}")
     if not (np.isfinite(bend_coef) and bend_coef >= 0):
@@ -288,7 +288,7 @@ class TPSSolver:
 
     @classmethod
     def from_points(cls, x_na: np.ndarray, *, rot_coef: float | Sequence[float] = ROT_COEF) -> TPSSolver:
-        x = _as_points(x_na, "x_na", min_points=1)
+        x = as_points(x_na, "x_na", min_points=1)
         rot = _rot_coef_array(rot_coef)
         k_nn = _check_distinct(x, "x_na")
         limit = _single_thread_blas() if x.shape[0] <= _SINGLE_THREAD_MAX_POINTS else contextlib.nullcontext()
@@ -337,7 +337,7 @@ class TPSSolver:
 
     def fit(self, y_ng: np.ndarray, *, bend_coef: float) -> TPS:
         """Same result as ``fit_tps(x_na, y_ng, bend_coef=..., rot_coef=self.rot_coef)``."""
-        y = _as_points(y_ng, "y_ng", min_points=1)
+        y = as_points(y_ng, "y_ng", min_points=1)
         if y.shape != self.x_na.shape:
             raise ValueError(f"y_ng must have shape {self.x_na.shape}, got {y.shape}")
         return self.tps_from_reduced(self.reduced_solution(y, bend_coef))
