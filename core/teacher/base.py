@@ -45,9 +45,12 @@ from core.trajectory import GRIPPER_CLOSED, GRIPPER_OPEN, BimanualTrajectory, Gr
 if TYPE_CHECKING:
     from core.sim.world import RopeWorld
 
-FREE_LIMITS = MotionLimits(speed=0.6)  # moving without rope
-CARRY_LIMITS = MotionLimits(speed=0.15)  # carrying rope
-PULL_LIMITS = MotionLimits(speed=0.05)  # tightening
+# Motion speeds. Simulation time is what every transition, oracle label and evaluation pays for, so
+# the teacher moves as fast as its success rate allows: 3x the first recipe (0.6 / 0.15 / 0.05 m/s)
+# tied as many overhand knots from perturbed starts (19/20 vs 18/20) with a third of the frames.
+FREE_LIMITS = MotionLimits(speed=1.8, angular_speed=4.5, opening_speed=0.3)  # moving without rope
+CARRY_LIMITS = MotionLimits(speed=0.45, angular_speed=4.5, opening_speed=0.3)  # carrying rope
+PULL_LIMITS = MotionLimits(speed=0.15, angular_speed=4.5, opening_speed=0.3)  # tightening
 APPROACH = 0.05  # height above a grasp point from which the open gripper descends
 REFERENCE_LENGTH = 1.4  # rope length (m) recipe coordinates are written for
 
@@ -274,9 +277,10 @@ def pick_and_carry(plan: MotionPlan, g: GripperName, p: np.ndarray, yaw: float, 
         plan.move(g, [park(g)], limits=FREE_LIMITS)
 
 
-def new_plan() -> MotionPlan:
-    """A plan with both grippers parked (every step starts and ends there)."""
-    return MotionPlan(park("l"), park("r"), CARRY_LIMITS)
+def new_plan(limits: MotionLimits = CARRY_LIMITS) -> MotionPlan:
+    """A plan with both grippers parked (every step starts and ends there); ``limits`` for moves
+    that do not name their own."""
+    return MotionPlan(park("l"), park("r"), limits)
 
 
 def concatenate_plans(trajs: Sequence[BimanualTrajectory]) -> BimanualTrajectory:

@@ -54,7 +54,10 @@ from core.teacher.base import (
 )
 from core.trajectory import GRIPPER_CLOSED, BimanualTrajectory, GripperName
 
-SWING_LIMITS = MotionLimits(speed=0.2)  # swinging the end round: the rope trails freely
+# The long figure-eight tail is carried at half the overhand speed (3x as fast as the overhand
+# teacher's rope moves cost about half its successes); free moves and pulls are as fast.
+CARRY_LIMITS = MotionLimits(speed=0.225, angular_speed=2.25, opening_speed=0.3)
+SWING_LIMITS = MotionLimits(speed=0.3, angular_speed=2.25, opening_speed=0.3)  # swinging the end round
 
 
 @dataclass(frozen=True)
@@ -190,7 +193,7 @@ def make_loop(nodes_n3: np.ndarray, p: FigureEightParams = NOMINAL) -> BimanualT
     apex = f.to_world(p.apex_xy, p.loop_lift)
     end_carried = pe + (apex - pa)  # the end keeps its offset from the apex
     end_carried[2] = p.loop_lift
-    plan = new_plan()
+    plan = new_plan(CARRY_LIMITS)
     plan.move_both(l=[approach(pa, ya)], r=[approach(pe, ye)], limits=FREE_LIMITS)
     plan.move_both(l=grasp(pa, ya, p.loop_lift), r=grasp(pe, ye, p.loop_lift))
     plan.move_both(l=[top_down(apex, ya, GRIPPER_CLOSED)], r=[top_down(end_carried, ye, GRIPPER_CLOSED)])
@@ -214,7 +217,7 @@ def _drag_under(nodes: np.ndarray, k_tent: int, start_xyz: np.ndarray, exit_xy: 
     pt, yt = nodes[k_tent], tangent_yaw(nodes, k_tent)
     ke = len(nodes) - 1 - p.end_inset
     pe, ye = nodes[ke], tangent_yaw(nodes, ke)
-    plan = new_plan()
+    plan = new_plan(CARRY_LIMITS)
     plan.move("l", [approach(pt, yt)], limits=FREE_LIMITS)
     plan.move("l", grasp(pt, yt, p.tent))
     plan.move("r", [approach(pe, ye)], limits=FREE_LIMITS)
@@ -281,7 +284,7 @@ def tighten(nodes_n3: np.ndarray, p: FigureEightParams = NOMINAL) -> BimanualTra
         grips[g] = grasp(pk, yk, p.pull_lift)
         target = pk + p.pull * d
         pulls[g] = [top_down(_at(target, pk[2] + p.pull_lift), yk, GRIPPER_CLOSED), *lay(target, yk, z=z)]
-    plan = new_plan()
+    plan = new_plan(CARRY_LIMITS)
     plan.move_both(l=approaches["l"], r=approaches["r"], limits=FREE_LIMITS)
     plan.move_both(l=grips["l"], r=grips["r"])
     plan.move_both(l=pulls["l"][:1], r=pulls["r"][:1], limits=PULL_LIMITS)
