@@ -118,10 +118,15 @@ class DemoLibrary:
         return dict(sorted(counts.items()))
 
 
+# HDF5 1.10 object headers and chunk indexes: half the file size of the 1.8 defaults for hundreds of
+# small groups (5.8 -> 2.8 MB for the overhand library); any HDF5 >= 1.10 reads them.
+HDF5_LIBVER = ("v110", "latest")
+
+
 def write_library(library: DemoLibrary, path: str | Path) -> None:
     """Write ``library`` to ``path`` (overwritten), compressed."""
     opts: dict[str, Any] = {"compression": "gzip", "compression_opts": 6, "shuffle": True}
-    with h5py.File(path, "w") as f:
+    with h5py.File(path, "w", libver=HDF5_LIBVER) as f:
         f.attrs.update(format_version=FORMAT_VERSION, task=library.task, seed=library.seed,
                        generator=json.dumps(library.generator, sort_keys=True),
                        git_revision=library.git_revision, created=library.created)

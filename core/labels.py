@@ -40,6 +40,7 @@ from typing import Literal
 import h5py
 import numpy as np
 
+from core.demos import HDF5_LIBVER
 from core.sim.state import STATE_COLUMNS, RopeState
 
 FORMAT = "knotlab-labels"
@@ -199,7 +200,7 @@ def write_labels(label_set: LabelSet, path: str | os.PathLike[str]) -> Path:
     tmp_path = out_path.with_name(f".{out_path.name}.{os.getpid()}.tmp")
     failures = label_set.all_failures
     try:
-        with h5py.File(tmp_path, "w") as h5:
+        with h5py.File(tmp_path, "w", libver=HDF5_LIBVER) as h5:
             h5.attrs["format"] = FORMAT
             h5.attrs["format_version"] = FORMAT_VERSION
             h5.attrs["created"] = dt.datetime.now(dt.UTC).isoformat()

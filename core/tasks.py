@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING, Any
 import h5py
 import numpy as np
 
+from core.demos import HDF5_LIBVER
 from core.knots import KnotType, crossing_count
 from core.sim.params import FIGURE_EIGHT_ROPE, OVERHAND_ROPE, TABLE, RopeParams, TableParams
 from core.sim.state import RopeState, state_from_nodes
@@ -257,7 +258,7 @@ def write_state_sets(sets: Sequence[StateSet], path: str | Path, *, library_file
     task = sets[0].task
     if any(s.task != task for s in sets):
         raise ValueError("all state sets in one file must be of one task")
-    with h5py.File(path, "w") as f:
+    with h5py.File(path, "w", libver=HDF5_LIBVER) as f:
         f.attrs.update(format_version=STATES_FORMAT_VERSION, task=task, library=library_file,
                        perturbation=json.dumps(asdict(params), sort_keys=True), git_revision=git_revision(),
                        created=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"))

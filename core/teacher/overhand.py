@@ -60,7 +60,8 @@ class OverhandParams:
 
 
 NOMINAL = OverhandParams()
-SWING_LIMITS = MotionLimits(speed=0.6, angular_speed=4.5, opening_speed=0.3)  # swinging the end round: the rope trails freely
+# swinging the end round: the rope trails freely
+SWING_LIMITS = MotionLimits(speed=0.6, angular_speed=4.5, opening_speed=0.3)
 
 
 class OverhandScript(KnotScript):
