@@ -54,10 +54,11 @@ from core.teacher.base import (
 )
 from core.trajectory import GRIPPER_CLOSED, BimanualTrajectory, GripperName
 
-# The long figure-eight tail is carried at half the overhand speed (3x as fast as the overhand
-# teacher's rope moves cost about half its successes); free moves and pulls are as fast.
-CARRY_LIMITS = MotionLimits(speed=0.225, angular_speed=2.25, opening_speed=0.3)
-SWING_LIMITS = MotionLimits(speed=0.3, angular_speed=2.25, opening_speed=0.3)  # swinging the end round
+# The long figure-eight tail is carried at the first recipe's speeds: faster carrying lets the end
+# slip out while threading (the nominal tie from a straight rope fails even at 1.5x); free moves,
+# gripper fingers and pulls are as fast as the overhand teacher's.
+CARRY_LIMITS = MotionLimits(speed=0.15, angular_speed=1.5, opening_speed=0.3)
+SWING_LIMITS = MotionLimits(speed=0.2, angular_speed=1.5, opening_speed=0.3)  # swinging the end round
 
 
 @dataclass(frozen=True)

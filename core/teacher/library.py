@@ -33,7 +33,7 @@ from core.teacher import get_script
 from core.teacher.base import ScriptRun, StepRecord, params_dict, run_script
 from core.teacher.starts import DEFAULT_STARTS, StartParams, start_state
 
-GENERATOR_VERSION = 2  # 2: the teacher moves 3x faster (1.5x carrying the figure-eight rope)
+GENERATOR_VERSION = 2  # 2: faster teacher motions (the overhand 3x, figure-eight free moves and pulls 3x)
 
 
 @dataclass(frozen=True)
