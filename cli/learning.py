@@ -12,7 +12,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -329,6 +331,7 @@ def _tuned(run_dir: Path, row: str, feature_set: str) -> tuple[float, float, boo
 
 def run_report(args: argparse.Namespace) -> int:
     from core.labels import read_labels
+    from core.tasks import EVAL_SEED, git_revision
     from core.training import subsets
 
     out_dir = Path(args.out)
@@ -337,6 +340,8 @@ def run_report(args: argparse.Namespace) -> int:
     table1: dict[str, dict[str, Any]] = {}
     table2: dict[str, dict[str, list[Any]]] = {}
     notes: list[str] = []
+    sources: list[str] = []
+    n_executions: dict[str, int] = {}
     for task_name in tasks:
         ns = argparse.Namespace(**{**vars(args), "task": task_name})
         task = _task(task_name).name
@@ -347,6 +352,11 @@ def run_report(args: argparse.Namespace) -> int:
             raise CliError(f"no labels at {labels_path}: run `knotlab label --auto --task {task} --n 130` first")
         states, indices, _ = resolve_states(task, "eval", args.n, library)
         n = len(states)
+        labels = read_labels(labels_path).for_task(task)
+        n_executions[task] = len(labels.runs)
+        sources.append(f"{task}: library `{library}`; labels `{labels_path}` ({len(labels.runs)} executions, "
+                       f"{labels.n_steps} labelled steps, {len(labels.all_failures)} failure states); "
+                       f"the first {n} evaluation states (`core/data/{_task(task).states_file}`, seed {EVAL_SEED})")
         table1[task] = {}
         for row, (kind, fs, width, depth, _d) in TABLE1.items():
             if row not in args.rows:
@@ -367,7 +377,7 @@ def run_report(args: argparse.Namespace) -> int:
                           workers=_workers(ns))
             table1[task][row] = json.loads(out.read_text())
         if args.table2:
-            n_runs = len(read_labels(labels_path).for_task(task).runs)
+            n_runs = len(labels.runs)
             table2[task] = {}
             C, D, _ = _tuned(run_dir, "reactive", "bias_cost")
             for size in (40, 80):
@@ -388,9 +398,10 @@ def run_report(args: argparse.Namespace) -> int:
                 table2[task][str(size)] = cells
             if "reactive" in table1[task]:
                 table2[task]["all"] = [table1[task]["reactive"]]
-    md = render_report(tasks, table1, table2, notes)
+    command = "knotlab " + " ".join(shlex.quote(a) for a in getattr(args, "argv", []))
+    md = render_report(tasks, table1, table2, notes, command=command, sources=sources, revision=git_revision())
     (out_dir / "README.md").write_text(md, encoding="utf-8")
-    _plots(out_dir, tasks, table1, table2)
+    _plots(out_dir, tasks, table1, table2, n_executions)
     print(f"wrote {out_dir / 'README.md'} and plots")
     return 0
 
@@ -403,7 +414,7 @@ def _cell(d: dict[str, Any] | None) -> str:
 
 
 def render_report(tasks: list[str], table1: dict[str, dict[str, Any]], table2: dict[str, dict[str, list[Any]]],
-                  notes: list[str]) -> str:
+                  notes: list[str], *, command: str = "", sources: Sequence[str] = (), revision: str = "") -> str:
     lines = ["# knotlab reproduction of Tables I and II", "",
              "Success rate on the evaluation split with 95% Wilson intervals; the paper's numbers are given "
              "for reference (their library and simulator, not ours). Cells say \"not run\" when nothing was "
@@ -432,17 +443,24 @@ def render_report(tasks: list[str], table1: dict[str, dict[str, Any]], table2: d
                 cells.append("not run")
             cells.append(f"{PAPER[t]['n' + size]}%" if size != "all" else f"{PAPER[t]['reactive']}%")
         lines.append(f"| {size} | " + " | ".join(cells) + " |")
-    lines += ["", "## Failure causes", ""]
+    lines += ["", "## Failure causes and cost", ""]
     for t in tasks:
         for row, d in table1.get(t, {}).items():
-            lines.append(f"- {t} {row}: {d['failure_counts']}, mean {d['mean_episode_seconds']:.1f} s per episode")
+            actions = d.get("mean_actions_success")
+            lines.append(f"- {t} {row}: {d['failure_counts']}; "
+                         + (f"{actions:.2f} actions per success, " if actions is not None else "")
+                         + f"{d['mean_episode_seconds']:.1f} s per episode; model `{d.get('model_path') or '-'}`")
+    lines += ["", "## How this was made", "", f"Git revision {revision}.", ""]
+    if command:
+        lines += ["```", command, "```", ""]
+    lines += [f"- {src}" for src in sources]
     if notes:
         lines += ["", "## Notes", "", *[f"- {n}" for n in notes]]
     return "\n".join(lines) + "\n"
 
 
 def _plots(out_dir: Path, tasks: list[str], table1: dict[str, dict[str, Any]],
-           table2: dict[str, dict[str, list[Any]]]) -> None:
+           table2: dict[str, dict[str, list[Any]]], n_executions: dict[str, int]) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -468,7 +486,7 @@ def _plots(out_dir: Path, tasks: list[str], table1: dict[str, dict[str, Any]],
         for size, runs in table2.get(t, {}).items():
             if not runs:
                 continue
-            x = 130 if size == "all" else int(size)
+            x = n_executions[t] if size == "all" else int(size)
             for r in runs:
                 xs.append(x)
                 ys.append(100 * r["summary"]["rate"])

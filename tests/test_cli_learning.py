@@ -1,0 +1,44 @@
+"""`knotlab report`: the Markdown and plots it writes from evaluation results, and its input errors.
+(The evaluations themselves are tested in tests/core/test_evaluate.py; docs/results is the real run.)"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from cli.learning import _plots, render_report
+from cli.main import main
+from core.evaluate import EpisodeResult, EvaluationResult
+
+
+def _result(policy: str, wins: list[bool]) -> dict:
+    episodes = tuple(EpisodeResult(index=i, actions=("demo0-seg00",) * (2 if ok else 5), success=ok,
+                                   failure=None if ok else "step_limit", final_knot="overhand" if ok else "unknot",
+                                   wall_seconds=3.0) for i, ok in enumerate(wins))
+    return EvaluationResult(policy=policy, task="overhand", states="eval", episodes=episodes, wall_seconds=9.0,
+                            model_path=None if policy == "nn" else "runs/overhand/models/m.json").to_dict()
+
+
+def test_report_tables_numbers_and_provenance(tmp_path: Path) -> None:
+    table1 = {"overhand": {"nn": _result("nn", [True, False, False, False]),
+                           "reactive": _result("reactive", [True, True, True, False])}}
+    table2 = {"overhand": {"40": [_result("reactive", [True, False]), _result("reactive", [True, True])],
+                           "all": [table1["overhand"]["reactive"]]}}
+    md = render_report(["overhand"], table1, table2, ["overhand reactive: C=100, D=1 are the paper's values"],
+                       command="knotlab report --task overhand", sources=["overhand: labels `l.h5`"],
+                       revision="abc123")
+    assert "| Nearest neighbour | 25% [5, 70] (n=4) | 70% |" in md
+    assert "| Reactive | 75% [30, 95] (n=4) | 82% |" in md
+    assert "| Lookahead (width 3, depth 3) | not run | 88% |" in md  # never a number that was not measured
+    assert "| 40 | 75.0% (50, 100) | 77.0% |" in md
+    assert "2.00 actions per success" in md and "model `runs/overhand/models/m.json`" in md
+    assert "knotlab report --task overhand" in md and "Git revision abc123" in md and "labels `l.h5`" in md
+    assert "C=100, D=1 are the paper's values" in md
+    _plots(tmp_path, ["overhand"], table1, table2, {"overhand": 91})
+    assert (tmp_path / "table1.png").stat().st_size > 1000 and (tmp_path / "table2.png").stat().st_size > 1000
+
+
+def test_report_without_labels_names_the_command_to_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["report", "--task", "overhand", "--runs-dir", str(tmp_path), "--out", str(tmp_path / "r")]) == 2
+    assert "knotlab label --auto --task overhand" in capsys.readouterr().err
