@@ -372,7 +372,7 @@ def run_report(args: argparse.Namespace) -> int:
                     _train(task, library, labels_path, fs, C, D, model_path)
                 model = str(model_path)
             out = run_dir / "eval" / f"{row}_eval{n}.json"
-            if not out.exists():
+            if not out.exists() and not _first_episodes_of_larger_run(out, row, n):
                 _evaluate(task, kind, library, model, states, indices, "eval", out, width=width, depth=depth,
                           workers=_workers(ns))
             table1[task][row] = json.loads(out.read_text())
@@ -404,6 +404,24 @@ def run_report(args: argparse.Namespace) -> int:
     _plots(out_dir, tasks, table1, table2, n_executions)
     print(f"wrote {out_dir / 'README.md'} and plots")
     return 0
+
+
+def _first_episodes_of_larger_run(out: Path, row: str, n: int) -> bool:
+    """Write ``out`` (``{row}_eval{n}.json``) from the first ``n`` episodes of a longer evaluation of
+    the same row, if there is one: episodes are deterministic per state, so these are the episodes an
+    ``n``-state run would give. ``wall_seconds`` becomes the sum over the kept episodes."""
+    from core.evaluate import EvaluationResult, read_result, write_result
+
+    larger = sorted((int(p.stem.rsplit("_eval", 1)[1]), p) for p in out.parent.glob(f"{row}_eval*.json")
+                    if p.stem.rsplit("_eval", 1)[1].isdigit() and int(p.stem.rsplit("_eval", 1)[1]) > n)
+    if not larger:
+        return False
+    source = read_result(larger[0][1])
+    episodes = source.episodes[:n]
+    write_result(EvaluationResult(policy=source.policy, task=source.task, states=source.states, episodes=episodes,
+                                  wall_seconds=sum(e.wall_seconds for e in episodes), model_path=source.model_path,
+                                  extra={**source.extra, "first_episodes_of": larger[0][1].name}), out)
+    return True
 
 
 def _cell(d: dict[str, Any] | None) -> str:

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from cli.learning import _plots, render_report
+from cli.learning import _first_episodes_of_larger_run, _plots, render_report
 from cli.main import main
-from core.evaluate import EpisodeResult, EvaluationResult
+from core.evaluate import EpisodeResult, EvaluationResult, read_result
 
 
 def _result(policy: str, wins: list[bool]) -> dict:
@@ -37,6 +37,18 @@ def test_report_tables_numbers_and_provenance(tmp_path: Path) -> None:
     assert "C=100, D=1 are the paper's values" in md
     _plots(tmp_path, ["overhand"], table1, table2, {"overhand": 91})
     assert (tmp_path / "table1.png").stat().st_size > 1000 and (tmp_path / "table2.png").stat().st_size > 1000
+
+
+def test_a_smaller_evaluation_is_the_first_episodes_of_a_larger_one(tmp_path: Path) -> None:
+    import json
+
+    (tmp_path / "nn_eval4.json").write_text(json.dumps(_result("nn", [True, False, True, True])))
+    assert not _first_episodes_of_larger_run(tmp_path / "nn_eval4.json", "nn", 4)  # nothing larger
+    assert not _first_episodes_of_larger_run(tmp_path / "reactive_eval2.json", "reactive", 2)  # other row
+    assert _first_episodes_of_larger_run(tmp_path / "nn_eval2.json", "nn", 2)
+    small = read_result(tmp_path / "nn_eval2.json")
+    assert [e.index for e in small.episodes] == [0, 1] and small.summary.successes == 1
+    assert small.extra["first_episodes_of"] == "nn_eval4.json" and small.wall_seconds == 6.0
 
 
 def test_report_without_labels_names_the_command_to_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
