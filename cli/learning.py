@@ -354,7 +354,8 @@ def run_report(args: argparse.Namespace) -> int:
         n = len(states)
         labels = read_labels(labels_path).for_task(task)
         n_executions[task] = len(labels.runs)
-        sources.append(f"{task}: library `{library}`; labels `{labels_path}` ({len(labels.runs)} executions, "
+        sources.append(f"{task}: library `{os.path.relpath(library)}`; labels `{labels_path}` "
+                       f"({len(labels.runs)} executions, "
                        f"{labels.n_steps} labelled steps, {len(labels.all_failures)} failure states); "
                        f"the first {n} evaluation states (`core/data/{_task(task).states_file}`, seed {EVAL_SEED})")
         table1[task] = {}
@@ -498,6 +499,8 @@ def _plots(out_dir: Path, tasks: list[str], table1: dict[str, dict[str, Any]],
     fig.tight_layout()
     fig.savefig(out_dir / "table1.png", dpi=120)
     plt.close(fig)
+    if not any(any(runs) for t in tasks for runs in table2.get(t, {}).values()):
+        return  # no Table II measured: no empty plot
     fig, axes = plt.subplots(1, len(tasks), figsize=(6 * len(tasks), 4), squeeze=False)
     for ax, t in zip(axes[0], tasks, strict=True):
         xs, ys = [], []
