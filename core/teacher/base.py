@@ -47,7 +47,7 @@ if TYPE_CHECKING:
 
 # Motion speeds. Simulation time is what every transition, oracle label and evaluation pays for, so
 # the teacher moves as fast as its success rate allows: 3x the first recipe (0.6 / 0.15 / 0.05 m/s)
-# tied as many overhand knots from perturbed starts (19/20 vs 18/20) with a third of the frames.
+# ties as many overhand knots from perturbed starts (96/100, was 95/100) with a third of the frames.
 FREE_LIMITS = MotionLimits(speed=1.8, angular_speed=4.5, opening_speed=0.3)  # moving without rope
 CARRY_LIMITS = MotionLimits(speed=0.45, angular_speed=4.5, opening_speed=0.3)  # carrying rope
 PULL_LIMITS = MotionLimits(speed=0.15, angular_speed=4.5, opening_speed=0.3)  # tightening
