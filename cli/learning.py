@@ -372,8 +372,8 @@ def run_report(args: argparse.Namespace) -> int:
                 if not model_path.exists():
                     _train(task, library, labels_path, fs, C, D, model_path)
                 model = str(model_path)
-            out = run_dir / "eval" / f"{row}_eval{n}.json"
-            if not out.exists() and not _first_episodes_of_larger_run(out, row, n):
+            out = eval_path(run_dir, row, model, n)
+            if not out.exists() and not _first_episodes_of_larger_run(out, n):
                 _evaluate(task, kind, library, model, states, indices, "eval", out, width=width, depth=depth,
                           workers=_workers(ns))
             table1[task][row] = json.loads(out.read_text())
@@ -391,8 +391,8 @@ def run_report(args: argparse.Namespace) -> int:
                                                                       f"_n{size}_s{args.subset_seed}_{i}")
                     if not model_path.exists():
                         _train(task, library, labels_path, "bias_cost", C, D, model_path, subset=subset)
-                    out = run_dir / "eval" / f"reactive_n{size}_s{args.subset_seed}_{i}_eval{n}.json"
-                    if not out.exists():
+                    out = eval_path(run_dir, "reactive", str(model_path), n)
+                    if not out.exists() and not _first_episodes_of_larger_run(out, n):
                         _evaluate(task, "reactive", library, str(model_path), states, indices, "eval", out,
                                   width=0, depth=0, workers=_workers(ns))
                     cells.append(json.loads(out.read_text()))
@@ -407,14 +407,22 @@ def run_report(args: argparse.Namespace) -> int:
     return 0
 
 
-def _first_episodes_of_larger_run(out: Path, row: str, n: int) -> bool:
-    """Write ``out`` (``{row}_eval{n}.json``) from the first ``n`` episodes of a longer evaluation of
-    the same row, if there is one: episodes are deterministic per state, so these are the episodes an
-    ``n``-state run would give. ``wall_seconds`` becomes the sum over the kept episodes."""
+def eval_path(run_dir: Path, row: str, model: str | None, n: int) -> Path:
+    """Where the report keeps a row's evaluation on the first ``n`` evaluation states: keyed by the
+    model file too, so that a retuned or retrained model is evaluated afresh."""
+    return run_dir / "eval" / (f"{row}_eval{n}.json" if model is None else f"{row}_{Path(model).stem}_eval{n}.json")
+
+
+def _first_episodes_of_larger_run(out: Path, n: int) -> bool:
+    """Write ``out`` (``<key>_eval{n}.json``) from the first ``n`` episodes of a longer evaluation with
+    the same key (row and model), if there is one: episodes are deterministic per state, so these are
+    the episodes an ``n``-state run would give. ``wall_seconds`` becomes the sum over the kept episodes."""
     from core.evaluate import EvaluationResult, read_result, write_result
 
-    larger = sorted((int(p.stem.rsplit("_eval", 1)[1]), p) for p in out.parent.glob(f"{row}_eval*.json")
-                    if p.stem.rsplit("_eval", 1)[1].isdigit() and int(p.stem.rsplit("_eval", 1)[1]) > n)
+    key = out.stem.rsplit("_eval", 1)[0]
+    larger = sorted((int(p.stem.rsplit("_eval", 1)[1]), p) for p in out.parent.glob(f"{key}_eval*.json")
+                    if p.stem.rsplit("_eval", 1)[0] == key and p.stem.rsplit("_eval", 1)[1].isdigit()
+                    and int(p.stem.rsplit("_eval", 1)[1]) > n)
     if not larger:
         return False
     source = read_result(larger[0][1])

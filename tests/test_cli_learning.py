@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from cli.learning import _first_episodes_of_larger_run, _plots, render_report
+from cli.learning import _first_episodes_of_larger_run, _plots, eval_path, render_report
 from cli.main import main
 from core.evaluate import EpisodeResult, EvaluationResult, read_result
 
@@ -42,13 +42,19 @@ def test_report_tables_numbers_and_provenance(tmp_path: Path) -> None:
 def test_a_smaller_evaluation_is_the_first_episodes_of_a_larger_one(tmp_path: Path) -> None:
     import json
 
-    (tmp_path / "nn_eval4.json").write_text(json.dumps(_result("nn", [True, False, True, True])))
-    assert not _first_episodes_of_larger_run(tmp_path / "nn_eval4.json", "nn", 4)  # nothing larger
-    assert not _first_episodes_of_larger_run(tmp_path / "reactive_eval2.json", "reactive", 2)  # other row
-    assert _first_episodes_of_larger_run(tmp_path / "nn_eval2.json", "nn", 2)
-    small = read_result(tmp_path / "nn_eval2.json")
+    assert eval_path(tmp_path, "nn", None, 4) == tmp_path / "eval" / "nn_eval4.json"
+    big = eval_path(tmp_path, "reactive", "runs/overhand/models/bias_cost_C100_D1.json", 4)
+    assert big.name == "reactive_bias_cost_C100_D1_eval4.json"  # another model is another evaluation
+    big.parent.mkdir()
+    big.write_text(json.dumps(_result("reactive", [True, False, True, True])))
+    assert not _first_episodes_of_larger_run(big, 4)  # nothing larger
+    assert not _first_episodes_of_larger_run(eval_path(tmp_path, "reactive", "m/bias_cost_C10_D1.json", 2), 2)
+    assert not _first_episodes_of_larger_run(eval_path(tmp_path, "nn", None, 2), 2)  # other row
+    small_path = eval_path(tmp_path, "reactive", "bias_cost_C100_D1.json", 2)
+    assert _first_episodes_of_larger_run(small_path, 2)
+    small = read_result(small_path)
     assert [e.index for e in small.episodes] == [0, 1] and small.summary.successes == 1
-    assert small.extra["first_episodes_of"] == "nn_eval4.json" and small.wall_seconds == 6.0
+    assert small.extra["first_episodes_of"] == big.name and small.wall_seconds == 6.0
 
 
 def test_report_without_labels_names_the_command_to_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
