@@ -419,17 +419,17 @@ def _first_episodes_of_larger_run(out: Path, n: int) -> bool:
     the episodes an ``n``-state run would give. ``wall_seconds`` becomes the sum over the kept episodes."""
     from core.evaluate import EvaluationResult, read_result, write_result
 
-    key = out.stem.rsplit("_eval", 1)[0]
-    larger = sorted((int(p.stem.rsplit("_eval", 1)[1]), p) for p in out.parent.glob(f"{key}_eval*.json")
-                    if p.stem.rsplit("_eval", 1)[0] == key and p.stem.rsplit("_eval", 1)[1].isdigit()
-                    and int(p.stem.rsplit("_eval", 1)[1]) > n)
+    prefix = out.stem.rsplit("_eval", 1)[0] + "_eval"
+    sizes = {int(p.stem[len(prefix):]): p for p in out.parent.glob(f"{prefix}*.json") if p.stem[len(prefix):].isdigit()}
+    larger = [size for size in sizes if size > n]
     if not larger:
         return False
-    source = read_result(larger[0][1])
+    source_path = sizes[min(larger)]
+    source = read_result(source_path)
     episodes = source.episodes[:n]
     write_result(EvaluationResult(policy=source.policy, task=source.task, states=source.states, episodes=episodes,
                                   wall_seconds=sum(e.wall_seconds for e in episodes), model_path=source.model_path,
-                                  extra={**source.extra, "first_episodes_of": larger[0][1].name}), out)
+                                  extra={**source.extra, "first_episodes_of": source_path.name}), out)
     return True
 
 

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -40,8 +41,6 @@ def test_report_tables_numbers_and_provenance(tmp_path: Path) -> None:
 
 
 def test_a_smaller_evaluation_is_the_first_episodes_of_a_larger_one(tmp_path: Path) -> None:
-    import json
-
     assert eval_path(tmp_path, "nn", None, 4) == tmp_path / "eval" / "nn_eval4.json"
     big = eval_path(tmp_path, "reactive", "runs/overhand/models/bias_cost_C100_D1.json", 4)
     assert big.name == "reactive_bias_cost_C100_D1_eval4.json"  # another model is another evaluation
