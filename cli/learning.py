@@ -102,35 +102,87 @@ def run_label(args: argparse.Namespace) -> int:
     library = _library_path(args)
     out = Path(args.out) if args.out else _labels_path(args)
     out.parent.mkdir(parents=True, exist_ok=True)
+    if args.resume and args.append:
+        raise CliError("--resume continues the executions in --out, --append adds new ones: pick one")
+    seed = LABEL_SEED if args.seed is None else args.seed
     params = OracleParams(n_candidates=args.n_candidates, max_simulations=args.max_simulations)
+    # how the executions were drawn and searched: what --resume must match
+    made_by = {"oracle_seed": seed, "oracle_n_candidates": params.n_candidates,
+               "oracle_max_simulations": params.max_simulations}
+    kept = _resumable(out, task.name, args.n, made_by) if args.resume else LabelSet((), (), task.name)
+    done_ids = {r.execution_id for r in kept.runs}
+    done_ids |= {f.execution_id for f in kept.failures if f.execution_id is not None}
     bar = _tqdm(args.n, f"oracle {task.name}", "execution")
+    bar.update(len(done_ids))
+    results: list[Any] = []
     found = sims = 0
+    last_write = time.perf_counter()
+
+    def labelled() -> LabelSet:
+        # a run that found no knot keeps only its failure states, as loose failures of its execution
+        runs = [*kept.runs, *(r.run for r in results if r.found)]
+        loose = [*kept.failures, *(f for r in results if not r.found for f in r.run.failure_states)]
+        return LabelSet(tuple(sorted(runs, key=lambda r: r.execution_id)),
+                        tuple(sorted(loose, key=lambda f: f.execution_id or 0)), task.name)
 
     def done(result: Any) -> None:
-        nonlocal found, sims
+        nonlocal found, sims, last_write
+        results.append(result)
         found += int(result.found)
         sims += result.n_simulations
         bar.update(1)
         bar.set_postfix(found=found, sims=sims)
+        if not args.append and time.perf_counter() - last_write > CHECKPOINT_SECONDS:
+            write_labels(labelled(), out, attrs=made_by)  # an interrupted run resumes from here (--resume)
+            last_write = time.perf_counter()
 
     t0 = time.perf_counter()
     try:
-        results = label_many(library, EpisodeConfig.for_task(task.name), n=args.n,
-                             seed=LABEL_SEED if args.seed is None else args.seed, params=params,
-                             n_workers=_workers(args), on_result=done)
+        label_many(library, EpisodeConfig.for_task(task.name), n=args.n, seed=seed, params=params,
+                   n_workers=_workers(args), skip=done_ids, on_result=done)
     finally:
         bar.close()
     wall = time.perf_counter() - t0
-    new = LabelSet(tuple(r.run for r in results if r.found), tuple(f for r in results if not r.found
-                                                                   for f in r.run.failure_states), task.name)
+    new = labelled()
     if args.append and out.exists():
-        new = merge_label_sets([read_labels(out), new])
-    write_labels(new, out)
+        write_labels(merge_label_sets([read_labels(out), new]), out)  # mixed origins: nothing to resume
+    else:
+        write_labels(new, out, attrs=made_by)
     n_steps = sum(len(r.run.steps) for r in results if r.found)
-    print(f"wrote {out}: {found}/{args.n} executions reached the knot ({n_steps} labelled steps, "
-          f"{len(new.all_failures)} failure states in file); {sims} simulations in {wall:.0f} s "
-          f"({sims / max(wall, 1e-9):.2f} sim/s, {wall / args.n:.1f} s per execution, {_workers(args)} workers)")
+    resumed = f" (resumed: {len(done_ids)} executions were already labelled)" if done_ids else ""
+    print(f"wrote {out}: {found}/{len(results)} new executions reached the knot ({n_steps} labelled steps, "
+          f"{len(new.all_failures)} failure states in file){resumed}; {sims} simulations in {wall:.0f} s "
+          f"({sims / max(wall, 1e-9):.2f} sim/s, {wall / max(len(results), 1):.1f} s per execution, "
+          f"{_workers(args)} workers)")
     return 0
+
+
+CHECKPOINT_SECONDS = 60.0
+
+
+def _resumable(path: Path, task: str, n: int, made_by: dict[str, int]) -> Any:
+    """The oracle labels already in ``path``, checked to be executions 0..n-1 made as ``made_by`` says
+    (files from before these attributes were written are checked by their runs' seeds alone)."""
+    from core.labels import LabelSet, read_label_attrs, read_labels
+    from core.tasks import draw_seeds
+
+    if not path.exists():
+        return LabelSet((), (), task)
+    attrs = read_label_attrs(path)
+    differ = [f"{k} {attrs[k]} (asked: {v})" for k, v in made_by.items() if k in attrs and attrs[k] != v]
+    if differ:
+        raise CliError(f"{path} was labelled with {', '.join(differ)}: cannot resume into it")
+    labels = read_labels(path).for_task(task)
+    if "oracle_seed" not in attrs and not labels.runs:
+        raise CliError(f"{path} does not say how its executions were drawn: cannot resume into it")
+    seeds = draw_seeds(made_by["oracle_seed"], n)
+    for r in labels.runs:
+        if r.source != "oracle" or not 0 <= r.execution_id < n or r.seed != seeds[r.execution_id]:
+            raise CliError(f"{path} holds execution {r.execution_id} (seed {r.seed}) that is not execution "
+                           f"{r.execution_id} of these starts: cannot resume into it")
+    if any(f.execution_id is None or not 0 <= f.execution_id < n for f in labels.failures):
+        raise CliError(f"{path} holds failure states of no execution below --n {n}: cannot resume into it")
+    return labels
 
 
 # ----------------------------------------------------------------------------------------------
@@ -548,6 +600,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, help="seed of the perturbed starts (default 3000)")
     p.add_argument("--out", help="labels HDF5 (default runs/<task>/labels.h5)")
     p.add_argument("--append", action="store_true", help="add to an existing labels file")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the same seed's executions in --out (after an interruption, or to a larger --n)")
     p.add_argument("--n-candidates", type=int, default=8)
     p.add_argument("--max-simulations", type=int, default=30)
     p.set_defaults(func=run_label)

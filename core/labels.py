@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import datetime as dt
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -194,8 +194,10 @@ def _write_candidates(group: h5py.Group, candidates: Sequence[CandidateRecord]) 
     sub.create_dataset("failure_cause", data=np.array([c.failure_cause for c in candidates], dtype=object), dtype=_STR)
 
 
-def write_labels(label_set: LabelSet, path: str | os.PathLike[str]) -> Path:
-    """Write ``label_set`` to ``path`` (replaced atomically); returns the path."""
+def write_labels(label_set: LabelSet, path: str | os.PathLike[str], *,
+                 attrs: Mapping[str, str | int] | None = None) -> Path:
+    """Write ``label_set`` to ``path`` (replaced atomically); returns the path. ``attrs``: extra file
+    attributes saying how the labels were made (read back with ``read_label_attrs``)."""
     out_path = Path(path)
     tmp_path = out_path.with_name(f".{out_path.name}.{os.getpid()}.tmp")
     failures = label_set.all_failures
@@ -205,6 +207,8 @@ def write_labels(label_set: LabelSet, path: str | os.PathLike[str]) -> Path:
             h5.attrs["format_version"] = FORMAT_VERSION
             h5.attrs["created"] = dt.datetime.now(dt.UTC).isoformat()
             h5.attrs["task_filter"] = label_set.task_filter
+            for key, value in (attrs or {}).items():
+                h5.attrs[key] = value
             for run in label_set.runs:
                 pred = ""
                 for position, step in enumerate(run.steps):
@@ -244,6 +248,12 @@ def write_labels(label_set: LabelSet, path: str | os.PathLike[str]) -> Path:
     finally:
         tmp_path.unlink(missing_ok=True)
     return out_path
+
+
+def read_label_attrs(path: str | os.PathLike[str]) -> dict[str, str | int]:
+    """The file attributes of a labels file (format, counts and what ``write_labels`` was given)."""
+    with h5py.File(path, "r") as h5:
+        return {k: v.item() if isinstance(v, np.generic) else str(v) for k, v in h5.attrs.items()}
 
 
 def _str(node: h5py.Dataset) -> str:
@@ -338,5 +348,5 @@ def _with_execution(f: FailureRecord, execution_id: int) -> FailureRecord:
 
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "CandidateRecord", "FailureRecord", "LabelSet", "LabelSource",
-           "LabelledRun", "LabelledStep", "merge_label_sets", "read_labels", "step_group_name",
+           "LabelledRun", "LabelledStep", "merge_label_sets", "read_label_attrs", "read_labels", "step_group_name",
            "write_labels"]

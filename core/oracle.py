@@ -28,7 +28,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import multiprocessing as mp
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -200,14 +200,15 @@ def _job(job: tuple[int, int]) -> OracleResult:
 
 
 def label_many(library_path: str, config: EpisodeConfig, *, n: int, seed: int = LABEL_SEED,
-               params: OracleParams | None = None, n_workers: int = 1,
+               params: OracleParams | None = None, n_workers: int = 1, skip: Collection[int] = (),
                on_result: Callable[[OracleResult], None] | None = None) -> list[OracleResult]:
-    """Label ``n`` executions from perturbed starts drawn with ``seed`` (state i uses
-    ``core.tasks.draw_seeds(seed, n)[i]``); in ``n_workers`` spawned processes if > 1."""
+    """Label executions 0..n-1 except ``skip`` from perturbed starts drawn with ``seed`` (execution i
+    starts from ``core.tasks.draw_seeds(seed, n)[i]``, so a longer run extends a shorter one), in
+    ``n_workers`` spawned processes if > 1; results in execution order."""
     from core.tasks import draw_seeds
 
     params = params or OracleParams()
-    jobs = list(enumerate(draw_seeds(seed, n)))
+    jobs = [job for job in enumerate(draw_seeds(seed, n)) if job[0] not in skip]
     results: dict[int, OracleResult] = {}
     if n_workers <= 1:
         _init(library_path, config, params)
@@ -230,7 +231,7 @@ def label_many(library_path: str, config: EpisodeConfig, *, n: int, seed: int = 
                 results[futures[fut]] = r
                 if on_result:
                     on_result(r)
-    return [results[i] for i in range(n)]
+    return [results[i] for i, _ in jobs]
 
 
 __all__ = ["LABEL_SEED", "Oracle", "OracleParams", "OracleResult", "label_many", "start_state"]

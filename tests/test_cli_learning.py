@@ -59,3 +59,27 @@ def test_a_smaller_evaluation_is_the_first_episodes_of_a_larger_one(tmp_path: Pa
 def test_report_without_labels_names_the_command_to_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["report", "--task", "overhand", "--runs-dir", str(tmp_path), "--out", str(tmp_path / "r")]) == 2
     assert "knotlab label --auto --task overhand" in capsys.readouterr().err
+
+
+def test_label_resumes_the_same_executions_and_refuses_another_seed(
+        tiny_library_path: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from core.labels import read_labels
+    from core.tasks import draw_seeds
+
+    out = tmp_path / "labels.h5"
+    label = ["label", "--auto", "--task", "overhand", "--library", str(tiny_library_path), "--workers", "1",
+             "--n-candidates", "2", "--max-simulations", "2", "--out", str(out)]
+    assert main([*label, "--n", "1"]) == 0
+    first = read_labels(out)
+    assert main([*label, "--n", "2", "--resume"]) == 0  # labels execution 1 only
+    assert "resumed: 1 executions were already labelled" in capsys.readouterr().out
+    both = read_labels(out)
+    ids = {r.execution_id for r in both.runs} | {f.execution_id for f in both.failures}
+    assert ids == {0, 1}
+    assert {r.seed for r in both.runs} <= set(draw_seeds(3000, 2))
+    kept = [r for r in both.runs if r.execution_id == 0]
+    assert [s.action for r in kept for s in r.steps] == [s.action for r in first.runs for s in r.steps]
+    assert main([*label, "--n", "2", "--resume", "--seed", "7"]) == 2  # other starts: never mixed in
+    assert "cannot resume into it" in capsys.readouterr().err
+    assert main([*label, "--n", "2", "--resume", "--append"]) == 2
+    assert read_labels(out).n_steps == both.n_steps  # refusals leave the file as it was
