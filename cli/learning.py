@@ -14,7 +14,8 @@ import json
 import os
 import shlex
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -425,9 +426,8 @@ def run_report(args: argparse.Namespace) -> int:
                     _train(task, library, labels_path, fs, C, D, model_path)
                 model = str(model_path)
             out = eval_path(run_dir, row, model, n)
-            if not out.exists() and not _first_episodes_of_larger_run(out, n):
-                _evaluate(task, kind, library, model, states, indices, "eval", out, width=width, depth=depth,
-                          workers=_workers(ns))
+            _cached_evaluation(out, states, indices, partial(_evaluate, task, kind, library, model, width=width,
+                                                             depth=depth, workers=_workers(ns)))
             table1[task][row] = json.loads(out.read_text())
         if args.table2:
             n_runs = len(labels.runs)
@@ -444,9 +444,9 @@ def run_report(args: argparse.Namespace) -> int:
                     if not model_path.exists():
                         _train(task, library, labels_path, "bias_cost", C, D, model_path, subset=subset)
                     out = eval_path(run_dir, "reactive", str(model_path), n)
-                    if not out.exists() and not _first_episodes_of_larger_run(out, n):
-                        _evaluate(task, "reactive", library, str(model_path), states, indices, "eval", out,
-                                  width=0, depth=0, workers=_workers(ns))
+                    _cached_evaluation(out, states, indices, partial(_evaluate, task, "reactive", library,
+                                                                     str(model_path), width=0, depth=0,
+                                                                     workers=_workers(ns)))
                     cells.append(json.loads(out.read_text()))
                 table2[task][str(size)] = cells
             if "reactive" in table1[task]:
@@ -465,24 +465,42 @@ def eval_path(run_dir: Path, row: str, model: str | None, n: int) -> Path:
     return run_dir / "eval" / (f"{row}_eval{n}.json" if model is None else f"{row}_{Path(model).stem}_eval{n}.json")
 
 
-def _first_episodes_of_larger_run(out: Path, n: int) -> bool:
-    """Write ``out`` (``<key>_eval{n}.json``) from the first ``n`` episodes of a longer evaluation with
-    the same key (row and model), if there is one: episodes are deterministic per state, so these are
-    the episodes an ``n``-state run would give. ``wall_seconds`` becomes the sum over the kept episodes."""
+def _cached_evaluation(out: Path, states: list[Any], indices: list[int],
+                       evaluate_states: Callable[..., Any]) -> None:
+    """Make ``out`` (``<key>_eval{n}.json``, the first ``n`` states) unless it exists, from evaluations
+    of the same key (row and model) where possible: episodes are deterministic per state, so the
+    first ``n`` episodes of a longer run are the episodes of an ``n``-state run, and a shorter run
+    needs only its remaining states evaluated. ``evaluate_states(states, indices, "eval", path)``."""
     from core.evaluate import EvaluationResult, read_result, write_result
 
+    if out.exists():
+        return
+    n = len(states)
     prefix = out.stem.rsplit("_eval", 1)[0] + "_eval"
     sizes = {int(p.stem[len(prefix):]): p for p in out.parent.glob(f"{prefix}*.json") if p.stem[len(prefix):].isdigit()}
     larger = [size for size in sizes if size > n]
-    if not larger:
-        return False
-    source_path = sizes[min(larger)]
-    source = read_result(source_path)
-    episodes = source.episodes[:n]
+    smaller = [size for size in sizes if size < n]
+    if larger:
+        source_path = sizes[min(larger)]
+        source = read_result(source_path)
+        episodes = source.episodes[:n]
+        extra = {**source.extra, "first_episodes_of": source_path.name}
+    elif smaller:
+        source_path = sizes[max(smaller)]
+        source = read_result(source_path)
+        rest_path = out.with_name(f".{out.stem}.rest.json")
+        done = len(source.episodes)
+        rest = evaluate_states(states[done:], indices[done:], "eval", rest_path)
+        rest_path.unlink()
+        episodes = (*source.episodes, *rest.episodes)
+        extra = {**source.extra, "extends": source_path.name}
+    else:
+        evaluate_states(states, indices, "eval", out)
+        return
+    # wall_seconds: the sum over the kept episodes (they ran in different processes or sessions)
     write_result(EvaluationResult(policy=source.policy, task=source.task, states=source.states, episodes=episodes,
                                   wall_seconds=sum(e.wall_seconds for e in episodes), model_path=source.model_path,
-                                  extra={**source.extra, "first_episodes_of": source_path.name}), out)
-    return True
+                                  extra=extra), out)
 
 
 def _cell(d: dict[str, Any] | None) -> str:

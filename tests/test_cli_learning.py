@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from cli.learning import _first_episodes_of_larger_run, _plots, eval_path, render_report
+from cli.learning import _cached_evaluation, _plots, eval_path, render_report
 from cli.main import main
-from core.evaluate import EpisodeResult, EvaluationResult, read_result
+from core.evaluate import EpisodeResult, EvaluationResult, read_result, write_result
 
 
 def _result(policy: str, wins: list[bool]) -> dict:
@@ -40,20 +40,40 @@ def test_report_tables_numbers_and_provenance(tmp_path: Path) -> None:
     assert (tmp_path / "table1.png").stat().st_size > 1000 and (tmp_path / "table2.png").stat().st_size > 1000
 
 
-def test_a_smaller_evaluation_is_the_first_episodes_of_a_larger_one(tmp_path: Path) -> None:
+def test_an_evaluation_is_cut_from_a_larger_one_or_extends_a_smaller_one(tmp_path: Path) -> None:
     assert eval_path(tmp_path, "nn", None, 4) == tmp_path / "eval" / "nn_eval4.json"
     big = eval_path(tmp_path, "reactive", "runs/overhand/models/bias_cost_C100_D1.json", 4)
     assert big.name == "reactive_bias_cost_C100_D1_eval4.json"  # another model is another evaluation
     big.parent.mkdir()
     big.write_text(json.dumps(_result("reactive", [True, False, True, True])))
-    assert not _first_episodes_of_larger_run(big, 4)  # nothing larger
-    assert not _first_episodes_of_larger_run(eval_path(tmp_path, "reactive", "m/bias_cost_C10_D1.json", 2), 2)
-    assert not _first_episodes_of_larger_run(eval_path(tmp_path, "nn", None, 2), 2)  # other row
+    calls: list[list[int]] = []
+
+    def evaluate_states(states: list, indices: list[int], name: str, out: Path) -> EvaluationResult:
+        calls.append(indices)
+        episodes = tuple(EpisodeResult(index=i, actions=("demo0-seg00",), success=True, failure=None,
+                                       final_knot="overhand", wall_seconds=1.0) for i in indices)
+        result = EvaluationResult(policy={"kind": "reactive"}, task="overhand", states=name, episodes=episodes,
+                                  wall_seconds=1.0)
+        write_result(result, out)
+        return result
+
+    states = ["s0", "s1", "s2", "s3", "s4", "s5"]
+    _cached_evaluation(big, states[:4], [0, 1, 2, 3], evaluate_states)
+    assert not calls  # exists
     small_path = eval_path(tmp_path, "reactive", "bias_cost_C100_D1.json", 2)
-    assert _first_episodes_of_larger_run(small_path, 2)
+    _cached_evaluation(small_path, states[:2], [0, 1], evaluate_states)
     small = read_result(small_path)
-    assert [e.index for e in small.episodes] == [0, 1] and small.summary.successes == 1
+    assert not calls and [e.index for e in small.episodes] == [0, 1] and small.summary.successes == 1
     assert small.extra["first_episodes_of"] == big.name and small.wall_seconds == 6.0
+    larger_path = eval_path(tmp_path, "reactive", "bias_cost_C100_D1.json", 6)
+    _cached_evaluation(larger_path, states, list(range(6)), evaluate_states)
+    larger = read_result(larger_path)
+    assert calls == [[4, 5]]  # only the states the 4-state run did not cover
+    assert [e.index for e in larger.episodes] == list(range(6)) and larger.summary.successes == 5
+    assert larger.extra["extends"] == big.name and sorted(p.name for p in big.parent.iterdir()) == sorted(
+        [big.name, small_path.name, larger_path.name])  # the partial file is gone
+    _cached_evaluation(eval_path(tmp_path, "nn", None, 2), states[:2], [0, 1], evaluate_states)
+    assert calls[-1] == [0, 1]  # another row: evaluated afresh
 
 
 def test_report_without_labels_names_the_command_to_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
