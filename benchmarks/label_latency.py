@@ -7,13 +7,18 @@ Target on the development machine: <= 2 s and <= 6 s.
 
 The server is a real uvicorn process (temporary SQLite file), the browser Debian's headless chromium.
 Each run starts a new execution from the library's start state; the first run is reported
-separately (cold: process pool and registration kernels warming up).
+separately (cold: process pool and registration kernels warming up). The browser's CPU time in each
+run is printed too: headless chromium renders the viser view in software (SwiftShader) on the cores
+the simulation workers use, which a labeler's own browser and GPU would not. ``--browser-nice 19``
+runs the browser at the lowest priority, closer to that setting (the page is still fully live).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import os
 import statistics
 import sys
 import tempfile
@@ -47,12 +52,41 @@ def benchmark_library(path: Path, *, n_demos: int = 3) -> Path:
     return path
 
 
-def measure(page, url: str, n_candidates: int, timeout_s: float) -> tuple[float, float, float]:
+def browser_pids() -> list[int]:
+    pids = []
+    for proc in Path("/proc").iterdir():
+        if proc.name.isdigit():
+            try:
+                if b"chromium" in (proc / "cmdline").read_bytes().split(b"\0")[0]:
+                    pids.append(int(proc.name))
+            except OSError:
+                continue  # gone meanwhile
+    return pids
+
+
+def cpu_seconds(pids: list[int]) -> float:
+    """utime + stime of these processes (/proc/<pid>/stat fields 14 and 15)."""
+    ticks = 0
+    for pid in pids:
+        try:
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        ticks += int(fields[11]) + int(fields[12])
+    return ticks / os.sysconf("SC_CLK_TCK")
+
+
+def measure(page, url: str, n_candidates: int, timeout_s: float, nice: int) -> tuple[float, float, float, float]:
     page.goto(f"{url}/label")
     page.wait_for_selector("body[data-ready='1']")
     page.select_option("#task", "overhand")
     page.select_option("#start-from", "library_start")
     page.evaluate("document.activeElement.blur()")
+    pids = browser_pids()
+    for pid in pids:  # renderer processes come and go with pages: set on every run
+        with contextlib.suppress(OSError):
+            os.setpriority(os.PRIO_PROCESS, pid, nice)
+    cpu0 = cpu_seconds(pids)
     t0 = time.perf_counter()
     page.keyboard.press("n")
     # Playable: a simulated candidate is selected and its replay has frames on the timeline.
@@ -66,10 +100,11 @@ def measure(page, url: str, n_candidates: int, timeout_s: float) -> tuple[float,
         f"() => Number(document.body.dataset.candidatesDone || 0) >= {n_candidates}", timeout=timeout_s * 1000
     )
     t_all = time.perf_counter() - t0
+    browser_cpu = cpu_seconds(pids) - cpu0
     execution = int(page.locator("#execution-id").text_content())
     current = httpx.get(f"{url}/api/executions/{execution}/current", timeout=30).json()
     sims = [c["sim_seconds"] for c in current["candidates"] if c["sim_seconds"] is not None]
-    return t_first, t_all, statistics.median(sims) if sims else float("nan")
+    return t_first, t_all, statistics.median(sims) if sims else float("nan"), browser_cpu
 
 
 def main() -> int:
@@ -79,6 +114,7 @@ def main() -> int:
     parser.add_argument("--candidates", type=int, default=10)
     parser.add_argument("--sim-workers", type=int, default=2)
     parser.add_argument("--timeout", type=float, default=120.0)
+    parser.add_argument("--browser-nice", type=int, default=0, help="nice value of the browser processes (0-19)")
     args = parser.parse_args()
 
     from playwright.sync_api import sync_playwright
@@ -105,15 +141,18 @@ def main() -> int:
                 context = browser.new_context(viewport={"width": 1400, "height": 900})
                 context.add_init_script("localStorage.setItem('knotlab.labeler', 'bench');")
                 page = context.new_page()
-                results = [measure(page, server.url, n_candidates, args.timeout) for _ in range(args.runs)]
+                results = [measure(page, server.url, n_candidates, args.timeout, args.browser_nice)
+                           for _ in range(args.runs)]
                 browser.close()
         finally:
             server.stop()
     print(f"library: {library.name if args.library else 'scripted overhand x3'} ({n_segments} segments), "
-          f"{args.sim_workers} simulation workers, {n_candidates} candidates simulated per step")
-    for i, (first, every, sim) in enumerate(results):
+          f"{args.sim_workers} simulation workers, {n_candidates} candidates simulated per step, "
+          f"browser nice {args.browser_nice}")
+    for i, (first, every, sim, browser_cpu) in enumerate(results):
         print(f"run {i + 1}{' (cold)' if i == 0 else ''}: first candidate playable {first:.2f} s, "
-              f"all {n_candidates} simulated {every:.2f} s (median simulation {sim:.2f} s per candidate)")
+              f"all {n_candidates} simulated {every:.2f} s (median simulation {sim:.2f} s per candidate; "
+              f"browser CPU {browser_cpu:.1f} s)")
     warm = results[1:] or results
     print(f"warm median: first playable {statistics.median(r[0] for r in warm):.2f} s (target <= 2 s), "
           f"all {n_candidates} {statistics.median(r[1] for r in warm):.2f} s (target <= 6 s)")

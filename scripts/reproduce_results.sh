@@ -14,7 +14,8 @@ cd "$(dirname "$0")/.."
 KNOTLAB=.venv/bin/knotlab
 TASKS=${TASKS:-"overhand figure_eight"}
 ROWS=${ROWS:-"nn reactive reactive_ee lookahead_w2_d5 lookahead_w3_d3"}
-N_LABELS=${N_LABELS:-130}
+N_LABELS=${N_LABELS:-130}  # a larger N_LABELS later labels only the executions not yet in the file
+N_EVAL=${N_EVAL:-100}      # first N evaluation states; a larger N_EVAL later runs only the states added
 TUNE_N=${TUNE_N:-50}
 TABLE2=${TABLE2:-1}
 TUNE=${TUNE:-1}  # 0: the paper's C and D (the report says so)
@@ -22,12 +23,12 @@ TUNE=${TUNE:-1}  # 0: the paper's C and D (the report says so)
 table2=()
 [ "$TABLE2" = 1 ] || table2=(--no-table2)
 for task in $TASKS; do
-    [ -f "runs/$task/labels.h5" ] || $KNOTLAB label --auto --task "$task" --n "$N_LABELS"
+    $KNOTLAB label --auto --task "$task" --n "$N_LABELS" --resume
     [ "$TUNE" = 0 ] || [ -f "runs/$task/tune_reactive_bias_cost.json" ] ||
         $KNOTLAB tune --task "$task" --policy reactive --features bias_cost \
             --C-grid 10,100,1000 --D-grid 1,100 --n "$TUNE_N"
     # shellcheck disable=SC2086
-    $KNOTLAB report --task "$task" --rows $ROWS "${table2[@]}" --out "docs/results/$task"
+    $KNOTLAB report --task "$task" --rows $ROWS --n "$N_EVAL" "${table2[@]}" --out "docs/results/$task"
     mkdir -p "docs/results/$task/episodes"  # the per-episode results behind every number
     cp runs/"$task"/eval/*.json "docs/results/$task/episodes/"
     [ "$TUNE" = 0 ] || cp runs/"$task"/tune_*.json "docs/results/$task/episodes/"
