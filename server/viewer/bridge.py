@@ -98,6 +98,11 @@ class ViewerBridge:
         self._lock = threading.Lock()
         self._stop = threading.Event()
         server.scene.set_up_direction("+z")
+        # Default lights only: the HDRI environment map costs a software-rendering browser ~5 CPU-s
+        # per connection (measured with headless chromium) and adds nothing visible to this scene.
+        server.scene.configure_environment_map(hdri=None)
+        server.initial_camera.position = (0.0, -1.0, 0.9)  # the whole table, from the robot's side
+        server.initial_camera.look_at = (0.0, 0.0, 0.0)
         draw.draw_table(server.scene)  # shared by every client
         server.on_client_connect(self._connected)
         server.on_client_disconnect(self._disconnected)
