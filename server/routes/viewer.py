@@ -59,12 +59,19 @@ def list_clients(request: Request) -> list[dict[str, Any]]:
     return _bridge(request).clients()
 
 
-@router.post("/bind", summary="Show an execution in a viser client", response_model=ViewerResult,
-             responses=error_responses(404, 422))
+@router.post("/bind", summary="Show an execution in a viser client, or in the clients of a view key",
+             response_model=ViewerResult, responses=error_responses(404, 422))
 def bind(body: BindRequest, request: Request, session: SessionDep) -> ViewerResult:
     if session.get(Execution, body.execution_id) is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"execution {body.execution_id} not found")
-    if not _bridge(request).bind(body.client_id, body.execution_id):
+    bridge = _bridge(request)
+    if body.view_key is not None:
+        n = bridge.bind_view(body.view_key, body.execution_id)
+        if not n:
+            raise HTTPException(status.HTTP_404_NOT_FOUND, f"no viser client of view {body.view_key} is connected")
+        return ViewerResult(n_clients=n)
+    assert body.client_id is not None
+    if not bridge.bind(body.client_id, body.execution_id):
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no viser client {body.client_id} is connected")
     return ViewerResult(n_clients=1)
 

@@ -2,7 +2,7 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
 class _Body(BaseModel):
@@ -20,8 +20,18 @@ class ViewerInfo(BaseModel):
 
 
 class BindRequest(_Body):
-    client_id: int
+    """Which viewer shows ``execution_id``: one viser client, or every client of a page's view key
+    (a page keeps its viser view across executions instead of reloading it)."""
+
+    client_id: int | None = None
+    view_key: str | None = Field(None, pattern=r"^[A-Za-z0-9_\-]{1,64}$")
     execution_id: int
+
+    @model_validator(mode="after")
+    def _one_target(self) -> BindRequest:
+        if (self.client_id is None) == (self.view_key is None):
+            raise ValueError("give exactly one of client_id and view_key")
+        return self
 
 
 class PlayRequest(_Body):

@@ -7,7 +7,8 @@ any path). When a client connects, the bridge reads that path and draws the exec
 state into ``client.scene`` for that client only. ``view_key`` (chosen by the page, e.g. one per
 tab) lets the API address "the viewer of this tab" (play a replay there). After a server restart
 the page's viser client reconnects with the same path and is bound again. ``bind(client_id, ...)``
-rebinds a client explicitly.
+rebinds a client explicitly, ``bind_view(view_key, ...)`` the clients of a page's view when the
+page moves on to another execution (without reloading viser).
 
 Playback. ``play`` loads a candidate's replay (rope nodes, gripper poses and openings, frame times)
 and animates it at real speed in the client's scene, interpolating between the stored frames; the
@@ -173,6 +174,13 @@ class ViewerBridge:
             view.player = None
         self._redraw(view)
         return True
+
+    def bind_view(self, view_key: str, execution_id: int) -> int:
+        """Show ``execution_id`` in every client of ``view_key``; returns how many there were."""
+        views = self._targets(view_key=view_key)
+        for view in views:
+            self.bind(view.client.client_id, execution_id)
+        return len(views)
 
     def execution_changed(self, execution_id: int) -> None:
         for view in self._targets(execution_id=execution_id):

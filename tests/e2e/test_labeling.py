@@ -6,8 +6,10 @@ from __future__ import annotations
 
 import io
 import re
+import time
 from typing import Any
 
+import httpx
 import numpy as np
 import pytest
 from playwright.sync_api import expect
@@ -110,6 +112,19 @@ def test_label_an_execution_to_the_knot_with_the_keyboard(labeling_server: LiveS
     assert [s.action for s in steps if s.action is not None] == TINY_SEGMENTS[:3]
     assert all(s.labeler is not None and s.labeler.name == "alice" for s in steps if s.action is not None)
     assert [s.result_is_knot for s in steps if s.action is not None] == [False, False, True]
+
+    # The next execution in the same page: its viser view is rebound, not reloaded.
+    if page.locator("#viser-frame").count():
+        src = page.locator("#viser-frame").get_attribute("src")
+        page.keyboard.press("n")
+        expect(page.locator("#execution-id")).not_to_have_text(str(execution_id))
+        next_id = int(page.locator("#execution-id").text_content())
+        deadline = time.monotonic() + 30
+        while not any(c["execution_id"] == next_id for c in httpx.get(f"{labeling_server.url}/api/viewer/clients",
+                                                                       timeout=10).json()):
+            assert time.monotonic() < deadline, "the viser view was not bound to the next execution"
+            time.sleep(0.1)
+        assert page.locator("#viser-frame").get_attribute("src") == src
 
 
 def test_undo_and_failure(labeling_server: LiveServer, new_page: PageFactory) -> None:

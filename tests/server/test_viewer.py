@@ -98,3 +98,14 @@ def test_viewer_bind_proxy_and_play(make_client: ClientFactory, tiny_library: Pa
         assert client.post("/api/viewer/play", json={"execution_id": eid, "step": 0, "segment": SEGMENTS[1],
                                                      "view_key": "tab1"}).status_code == 409  # not simulated
         assert client.post("/api/viewer/bind", json={"client_id": 999, "execution_id": eid}).status_code == 404
+
+        # The page moves on to another execution: its viser view is rebound, not reloaded.
+        client.post(f"/api/executions/{eid}/skip", headers=ALICE)
+        eid2 = client.post("/api/executions", json={"task": "overhand", "initial_state_from": "library_start"},
+                           headers=ALICE).json()["id"]
+        rebound = client.post("/api/viewer/bind", json={"view_key": "tab1", "execution_id": eid2})
+        assert rebound.status_code == 200 and rebound.json() == {"n_clients": 1}
+        assert client.get("/api/viewer/clients").json()[0]["execution_id"] == eid2 and view.player is None
+        assert client.post("/api/viewer/bind", json={"view_key": "tab9", "execution_id": eid2}).status_code == 404
+        both = client.post("/api/viewer/bind", json={"view_key": "tab1", "client_id": client_id, "execution_id": eid2})
+        assert both.status_code == 422

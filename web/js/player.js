@@ -44,6 +44,16 @@ export class Player {
       sessionStorage.setItem("knotlab.view", key);
     }
     if (this.viser && this.viser.execution_id === execution) return;
+    if (this.iframe && this.viser?.enabled && this.viser.view_key === key) {
+      // The next execution on this page: rebind the loaded viser view rather than reload it.
+      try {
+        await post("/api/viewer/bind", { execution_id: execution, view_key: key });
+        this.viser = { ...this.viser, execution_id: execution };
+        return;
+      } catch {
+        // its client is not connected (yet): load the view afresh below
+      }
+    }
     try {
       this.viser = await get(`/api/viewer?execution=${execution}&view=${key}`);
     } catch {
