@@ -106,10 +106,16 @@ def run_label(args: argparse.Namespace) -> int:
     if args.resume and args.append:
         raise CliError("--resume continues the executions in --out, --append adds new ones: pick one")
     seed = LABEL_SEED if args.seed is None else args.seed
-    params = OracleParams(n_candidates=args.n_candidates, max_simulations=args.max_simulations)
+    try:
+        broaden = tuple(int(w) for w in args.broaden.split(",")) if args.broaden else ()
+        params = OracleParams(n_candidates=args.n_candidates, max_simulations=args.max_simulations, broaden=broaden)
+    except ValueError as error:
+        raise CliError(f"--broaden {args.broaden}: {error}") from None
     # how the executions were drawn and searched: what --resume must match
-    made_by = {"oracle_seed": seed, "oracle_n_candidates": params.n_candidates,
-               "oracle_max_simulations": params.max_simulations}
+    made_by: dict[str, int | str] = {"oracle_seed": seed, "oracle_n_candidates": params.n_candidates,
+                                     "oracle_max_simulations": params.max_simulations}
+    if broaden:
+        made_by["oracle_broaden"] = args.broaden
     kept = _resumable(out, task.name, args.n, made_by) if args.resume else LabelSet((), (), task.name)
     done_ids = {r.execution_id for r in kept.runs}
     done_ids |= {f.execution_id for f in kept.failures if f.execution_id is not None}
@@ -161,7 +167,7 @@ def run_label(args: argparse.Namespace) -> int:
 CHECKPOINT_SECONDS = 60.0
 
 
-def _resumable(path: Path, task: str, n: int, made_by: dict[str, int]) -> Any:
+def _resumable(path: Path, task: str, n: int, made_by: dict[str, int | str]) -> Any:
     """The oracle labels already in ``path``, checked to be executions 0..n-1 made as ``made_by`` says
     (files from before these attributes were written are checked by their runs' seeds alone)."""
     from core.labels import LabelSet, read_label_attrs, read_labels
@@ -170,13 +176,15 @@ def _resumable(path: Path, task: str, n: int, made_by: dict[str, int]) -> Any:
     if not path.exists():
         return LabelSet((), (), task)
     attrs = read_label_attrs(path)
-    differ = [f"{k} {attrs[k]} (asked: {v})" for k, v in made_by.items() if k in attrs and attrs[k] != v]
+    recorded = {"oracle_broaden": "", **attrs}  # files without it were made without broadening
+    asked = {"oracle_broaden": "", **made_by}
+    differ = [f"{k} {recorded[k]} (asked: {v})" for k, v in asked.items() if k in recorded and recorded[k] != v]
     if differ:
         raise CliError(f"{path} was labelled with {', '.join(differ)}: cannot resume into it")
     labels = read_labels(path).for_task(task)
     if "oracle_seed" not in attrs and not labels.runs:
         raise CliError(f"{path} does not say how its executions were drawn: cannot resume into it")
-    seeds = draw_seeds(made_by["oracle_seed"], n)
+    seeds = draw_seeds(int(made_by["oracle_seed"]), n)
     for r in labels.runs:
         if r.source != "oracle" or not 0 <= r.execution_id < n or r.seed != seeds[r.execution_id]:
             raise CliError(f"{path} holds execution {r.execution_id} (seed {r.seed}) that is not execution "
@@ -622,6 +630,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="continue the same seed's executions in --out (after an interruption, or to a larger --n)")
     p.add_argument("--n-candidates", type=int, default=8)
     p.add_argument("--max-simulations", type=int, default=30)
+    p.add_argument("--broaden", metavar="W1,W2", default="",
+                   help="narrower search passes first, e.g. 2,4 (iterative broadening; default: one pass)")
     p.set_defaults(func=run_label)
 
     p = subparsers.add_parser("train", help="fit an MMQE Q-function on labels")

@@ -14,6 +14,11 @@ labelled execution. What makes it cheap (a simulation costs seconds, registratio
   phase is searched immediately, one that does not is searched only after all candidates of this
   state were tried (and only if budget remains).
 - Outcomes are cached by (state, action); ``max_simulations`` caps one execution's search.
+- Optional *iterative broadening* (``broaden``, e.g. (2, 4)): the search first runs with only that
+  many candidates per state, then wider, up to ``n_candidates``; each pass reuses the simulations of
+  the earlier ones. Without it a first deep path that fails at its last step spends the budget on
+  all candidates of that last state; with it, other early choices are tried first (for the
+  figure-eight, where the wrap step fails often).
 
 The search prefers, in this order: a knot in the next action, progress through the library's steps,
 the lowest registration cost; it is a greedy depth-first search, not a proof that the path is the
@@ -49,10 +54,19 @@ class OracleParams:
     n_candidates: int = 8
     max_simulations: int = 30
     step_prior: bool = True
+    broaden: tuple[int, ...] = ()  # candidates per state of earlier, narrower passes; () = one pass
 
     def __post_init__(self) -> None:
         if self.n_candidates < 1 or self.max_simulations < 1:
             raise ValueError("n_candidates and max_simulations must be >= 1")
+        widths = (*self.broaden, self.n_candidates)
+        if min(widths) < 1 or any(b >= a for a, b in zip(widths[1:], widths, strict=False)):
+            raise ValueError(f"broaden must increase from >= 1 to below n_candidates={self.n_candidates}, "
+                             f"got {self.broaden}")
+
+    @property
+    def widths(self) -> tuple[int, ...]:
+        return (*self.broaden, self.n_candidates)
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,14 +103,14 @@ class Oracle:
     def phase(self, cloud_n3: np.ndarray) -> int:
         return int(self._steps[int(np.argmin(self.extractor.costs(cloud_n3)))])
 
-    def candidates(self, cloud_n3: np.ndarray) -> list[int]:
+    def candidates(self, cloud_n3: np.ndarray, width: int | None = None) -> list[int]:
         cost_a = self.extractor.costs(cloud_n3)
         phase = int(self._steps[int(np.argmin(cost_a))])
         off = (self._steps != phase) if self.params.step_prior else np.zeros(len(cost_a), bool)
         order = np.lexsort((np.arange(len(cost_a)), cost_a, off))
-        return [int(a) for a in order[: self.params.n_candidates]]
+        return [int(a) for a in order[: width or self.params.n_candidates]]
 
-    def _search(self, state: RopeState, cloud: np.ndarray, remaining: int, s: _Search
+    def _search(self, state: RopeState, cloud: np.ndarray, remaining: int, s: _Search, width: int
                 ) -> list[tuple[int, Outcome]] | None:
         from core.policies import state_key
 
@@ -105,7 +119,7 @@ class Oracle:
         deferred: list[tuple[int, Outcome]] = []
         outcomes: list[Outcome] = []
         records = s.tried.setdefault(state_key(state), [])
-        for a in self.candidates(cloud):
+        for a in self.candidates(cloud, width):
             if s.n_sims >= self.params.max_simulations:
                 s.budget_hit = True
                 return None
@@ -113,15 +127,17 @@ class Oracle:
             out = self.cache.get(state, cloud, a)
             s.n_sims += self.cache.n_simulated - before
             outcomes.append(out)
-            rank = int(np.sum(cost_a < cost_a[a]))
-            records.append(CandidateRecord(self.library.names[a], rank, float(cost_a[a]), "done", out.knot,
-                                           out.n_crossings, out.failure or ""))
+            name = self.library.names[a]
+            if all(r.segment != name for r in records):  # once per state, also over broadening passes
+                rank = int(np.sum(cost_a < cost_a[a]))
+                records.append(CandidateRecord(name, rank, float(cost_a[a]), "done", out.knot, out.n_crossings,
+                                               out.failure or ""))
             if out.reached(self.config.goal):
                 return [(a, out)]
             if out.failure is not None or remaining <= 1:
                 continue
             if self.phase(out.next_cloud_n3) > phase:
-                path = self._search(out.next_state, out.next_cloud_n3, remaining - 1, s)
+                path = self._search(out.next_state, out.next_cloud_n3, remaining - 1, s, width)
                 if path is not None:
                     return [(a, out), *path]
                 if s.budget_hit:
@@ -129,12 +145,13 @@ class Oracle:
             else:
                 deferred.append((a, out))
         for a, out in deferred:
-            path = self._search(out.next_state, out.next_cloud_n3, remaining - 1, s)
+            path = self._search(out.next_state, out.next_cloud_n3, remaining - 1, s, width)
             if path is not None:
                 return [(a, out), *path]
             if s.budget_hit:
                 return None
-        if outcomes and all(o.failure is not None for o in outcomes):
+        if outcomes and all(o.failure is not None for o in outcomes) and not any(
+                d.equals(state) for d, _ in s.dead_ends):
             s.dead_ends.append((state, cloud))
         return None
 
@@ -145,7 +162,11 @@ class Oracle:
         t0 = time.perf_counter()
         s = _Search()
         cloud = observe(start, self.config.mdp)
-        path = self._search(start, cloud, self.config.max_actions, s)
+        path = None
+        for width in self.params.widths:
+            path = self._search(start, cloud, self.config.max_actions, s, width)
+            if path is not None or s.budget_hit:
+                break
         steps = []
         state, cl = start, cloud
         for a, out in path or []:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 from core.demos import DemoLibrary
 from core.evaluate import EpisodeConfig
 from core.oracle import Oracle, OracleParams
@@ -22,3 +24,24 @@ def test_oracle_labels_one_execution_to_the_knot(tiny_library: DemoLibrary) -> N
     assert run.reached_goal and run.source == "oracle" and run.execution_id == 7
     assert result.n_simulations == 2  # phase prior: the right segment first at each state
     assert run.steps[0].candidates[0].segment == "demo0-seg01"
+
+
+def test_broadening_passes_reuse_simulations_and_record_candidates_once(tiny_library: DemoLibrary) -> None:  # noqa: F811
+    config = EpisodeConfig.for_task("overhand")
+    oracle = Oracle(tiny_library, config=config, params=OracleParams(n_candidates=4, max_simulations=6, broaden=(1,)))
+    try:
+        result = oracle.label(start_of(tiny_library, 1), execution_id=7, seed=1)
+    finally:
+        oracle.close()
+    assert result.found and [s.action for s in result.run.steps] == ["demo0-seg01", "demo0-seg02"]
+    assert result.n_simulations == 2  # the first, one-candidate pass finds it
+    for step in result.run.steps:
+        names = [c.segment for c in step.candidates]
+        assert len(names) == len(set(names))
+
+
+def test_broadening_widths_must_grow_to_n_candidates() -> None:
+    assert OracleParams(n_candidates=8, broaden=(2, 4)).widths == (2, 4, 8)
+    for bad in [(4, 2), (8,), (0, 2)]:
+        with pytest.raises(ValueError, match="broaden"):
+            OracleParams(n_candidates=8, broaden=bad)
