@@ -430,7 +430,7 @@ def run_report(args: argparse.Namespace) -> int:
                 if not tuned:
                     notes.append(f"{task} {row}: C={C:g}, D={D:g} are the paper's values (no tune file)")
                 model_path = run_dir / "models" / model_file_name(fs, C, D)
-                if not model_path.exists():
+                if not _trained_on(model_path, labels):
                     _train(task, library, labels_path, fs, C, D, model_path)
                 model = str(model_path)
             out = eval_path(run_dir, row, model, n)
@@ -449,7 +449,7 @@ def run_report(args: argparse.Namespace) -> int:
                 for i, subset in enumerate(subsets(n_runs, size, n_subsets=3, seed=args.subset_seed)):
                     model_path = run_dir / "models" / model_file_name("bias_cost", C, D,
                                                                       f"_n{size}_s{args.subset_seed}_{i}")
-                    if not model_path.exists():
+                    if not _trained_on(model_path, labels.subset(subset)):
                         _train(task, library, labels_path, "bias_cost", C, D, model_path, subset=subset)
                     out = eval_path(run_dir, "reactive", str(model_path), n)
                     _cached_evaluation(out, states, indices, partial(_evaluate, task, "reactive", library,
@@ -465,6 +465,20 @@ def run_report(args: argparse.Namespace) -> int:
     _plots(out_dir, tasks, table1, table2, n_executions)
     print(f"wrote {out_dir / 'README.md'} and plots")
     return 0
+
+
+def _trained_on(model_path: Path, labels: Any) -> bool:
+    """Whether the report's cached model exists and was fitted to these labels (by their counts). A
+    model fitted to other labels (e.g. before the labels were resumed to a larger --n) is an error,
+    not silently reused: its evaluations, cached under its name, would be stale too."""
+    if not model_path.exists():
+        return False
+    fitted = json.loads(model_path.read_text(encoding="utf-8"))["provenance"]
+    counts = (len(labels.runs), labels.n_steps, len(labels.all_failures))
+    if (fitted.get("n_runs"), fitted.get("n_steps"), fitted.get("n_failure_states")) != counts:
+        raise CliError(f"{model_path} was fitted to {fitted.get('n_runs')} executions, the labels now hold "
+                       f"{counts[0]}: move {model_path.parent.parent}/models and eval aside to report afresh")
+    return True
 
 
 def eval_path(run_dir: Path, row: str, model: str | None, n: int) -> Path:

@@ -19,16 +19,25 @@ N_EVAL=${N_EVAL:-100}      # first N evaluation states; a larger N_EVAL later ru
 TUNE_N=${TUNE_N:-50}
 TABLE2=${TABLE2:-1}
 TUNE=${TUNE:-1}  # 0: the paper's C and D (the report says so)
+# Oracle options (recorded in the labels file; --resume checks them). The figure-eight oracle
+# broadens its search (its wrap step fails often; see core/oracle.py); ORACLE_ARGS overrides both.
+oracle_args() { case "$1" in figure_eight) echo "--broaden 2,4" ;; *) echo "" ;; esac; }
 
 table2=()
 [ "$TABLE2" = 1 ] || table2=(--no-table2)
 for task in $TASKS; do
-    $KNOTLAB label --auto --task "$task" --n "$N_LABELS" --resume
+    # the committed labels (docs/results/<task>/labels.h5) are where the oracle resumes from
+    mkdir -p "runs/$task"
+    [ -f "runs/$task/labels.h5" ] || [ ! -f "docs/results/$task/labels.h5" ] ||
+        cp "docs/results/$task/labels.h5" "runs/$task/labels.h5"
+    # shellcheck disable=SC2046,SC2086
+    $KNOTLAB label --auto --task "$task" --n "$N_LABELS" --resume ${ORACLE_ARGS-$(oracle_args "$task")}
     [ "$TUNE" = 0 ] || [ -f "runs/$task/tune_reactive_bias_cost.json" ] ||
         $KNOTLAB tune --task "$task" --policy reactive --features bias_cost \
             --C-grid 10,100,1000 --D-grid 1,100 --n "$TUNE_N"
     # shellcheck disable=SC2086
     $KNOTLAB report --task "$task" --rows $ROWS --n "$N_EVAL" "${table2[@]}" --out "docs/results/$task"
+    cp "runs/$task/labels.h5" "docs/results/$task/labels.h5"
     mkdir -p "docs/results/$task/episodes"  # the per-episode results behind every number
     cp runs/"$task"/eval/*.json "docs/results/$task/episodes/"
     [ "$TUNE" = 0 ] || cp runs/"$task"/tune_*.json "docs/results/$task/episodes/"

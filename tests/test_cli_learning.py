@@ -103,3 +103,18 @@ def test_label_resumes_the_same_executions_and_refuses_another_seed(
     assert "cannot resume into it" in capsys.readouterr().err
     assert main([*label, "--n", "2", "--resume", "--append"]) == 2
     assert read_labels(out).n_steps == both.n_steps  # refusals leave the file as it was
+
+
+def test_a_cached_model_fitted_to_other_labels_is_refused(tmp_path: Path) -> None:
+    from cli.learning import _trained_on
+    from cli.main import CliError
+    from core.labels import LabelSet
+
+    model = tmp_path / "models" / "bias_cost_C100_D1.json"
+    assert not _trained_on(model, LabelSet(()))
+    model.parent.mkdir()
+    model.write_text(json.dumps({"provenance": {"n_runs": 0, "n_steps": 0, "n_failure_states": 0}}))
+    assert _trained_on(model, LabelSet(()))
+    model.write_text(json.dumps({"provenance": {"n_runs": 19, "n_steps": 67, "n_failure_states": 45}}))
+    with pytest.raises(CliError, match="fitted to 19 executions, the labels now hold 0"):
+        _trained_on(model, LabelSet(()))
