@@ -8,7 +8,9 @@ state into ``client.scene`` for that client only. ``view_key`` (chosen by the pa
 tab) lets the API address "the viewer of this tab" (play a replay there). After a server restart
 the page's viser client reconnects with the same path and is bound again. ``bind(client_id, ...)``
 rebinds a client explicitly, ``bind_view(view_key, ...)`` the clients of a page's view when the
-page moves on to another execution (without reloading viser).
+page moves on to another execution (without reloading viser). Such a client's path still names the
+page's first execution: after a server restart it shows that one until the page plays a candidate
+(``play`` addresses the view key and rebinds it).
 
 Playback. ``play`` loads a candidate's replay (rope nodes, gripper poses and openings, frame times)
 and animates it at real speed in the client's scene, interpolating between the stored frames; the
