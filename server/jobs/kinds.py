@@ -176,7 +176,21 @@ class AutoLabelParams(BaseModel):
     )
     n_candidates: int = Field(8, ge=1, le=100)
     max_simulations: int = Field(30, ge=1, le=1000)
+    broaden: str = Field("", pattern=r"^(\d{1,3}(,\d{1,3}){0,3})?$",
+                         description="Narrower search passes first, e.g. 2,4 candidates per state (iterative "
+                         "broadening; helps the figure-eight); empty: one pass.")
     workers: int | None = Field(None, ge=1, le=64, description="Labelling processes (default: all cores).")
+
+    def oracle_params(self) -> Any:
+        from core.oracle import OracleParams
+
+        broaden = tuple(int(w) for w in self.broaden.split(",")) if self.broaden else ()
+        return OracleParams(n_candidates=self.n_candidates, max_simulations=self.max_simulations, broaden=broaden)
+
+    @model_validator(mode="after")
+    def _valid_search(self) -> AutoLabelParams:
+        self.oracle_params()  # ValueError (-> 422) on a broadening that does not grow to n_candidates
+        return self
 
     @field_validator("task")
     @classmethod
@@ -753,12 +767,11 @@ def _retrain_every_n() -> int:
 def auto_label(params: dict[str, Any], progress: ProgressReporter) -> dict[str, Any]:
     """Labels executions with the simulator-search oracle and stores them as oracle labels."""
     from core.evaluate import EpisodeConfig
-    from core.oracle import OracleParams
     from server.jobs.retrain import on_execution_completed
 
     p = AutoLabelParams.model_validate(params)
     config = EpisodeConfig.for_task(p.task)
-    oracle_params = OracleParams(n_candidates=p.n_candidates, max_simulations=p.max_simulations)
+    oracle_params = p.oracle_params()
     with progress.session_factory() as session:
         lib = resolve_library(session, p.task)
         labeler_id = _oracle_labeler(session).id

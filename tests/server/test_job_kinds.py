@@ -65,6 +65,8 @@ def test_kinds_are_listed_and_bad_params_are_refused(make_client: ClientFactory)
         ("auto_label", {"task": "overhand"}, "n: Field required"),
         ("auto_label", {"task": "overhand", "n": 201}, "n"),
         ("auto_label", {"task": "overhand", "n": 1, "seed": 1000}, "evaluation and holdout"),
+        ("auto_label", {"task": "overhand", "n": 1, "broaden": "4,2"}, "broaden must increase"),
+        ("auto_label", {"task": "overhand", "n": 1, "broaden": "two"}, "broaden"),
     ]
     for kind, params, message in cases:
         body = {"kind": kind, "params": params}
