@@ -252,6 +252,9 @@ _WORKER: _Runtime | None = None
 
 def _init_worker(spec: PolicySpec, config: EpisodeConfig) -> None:
     global _WORKER
+    from core.worker_guard import exit_with_parent
+
+    exit_with_parent()
     _WORKER = _Runtime(spec, config)
 
 

@@ -213,6 +213,13 @@ def _init(library_path: str, config: EpisodeConfig, params: OracleParams) -> Non
     _WORKER = (oracle, _starts(library, config))
 
 
+def _init_pool_worker(library_path: str, config: EpisodeConfig, params: OracleParams) -> None:
+    from core.worker_guard import exit_with_parent
+
+    exit_with_parent()
+    _init(library_path, config, params)
+
+
 def _job(job: tuple[int, int]) -> OracleResult:
     assert _WORKER is not None
     execution_id, draw_seed = job
@@ -244,7 +251,7 @@ def label_many(library_path: str, config: EpisodeConfig, *, n: int, seed: int = 
             _WORKER[0].close()
     else:
         ctx = mp.get_context("spawn")
-        with cf.ProcessPoolExecutor(max_workers=n_workers, mp_context=ctx, initializer=_init,
+        with cf.ProcessPoolExecutor(max_workers=n_workers, mp_context=ctx, initializer=_init_pool_worker,
                                     initargs=(library_path, config, params)) as pool:
             futures = {pool.submit(_job, job): job[0] for job in jobs}
             for fut in cf.as_completed(futures):

@@ -134,7 +134,9 @@ def _parallel(fn: Callable[[Any], Any], jobs: list[Any], workers: int) -> Iterat
     if workers <= 1:
         yield from map(fn, jobs)
         return
-    with mp.get_context("spawn").Pool(workers) as pool:
+    from core.worker_guard import exit_with_parent
+
+    with mp.get_context("spawn").Pool(workers, initializer=exit_with_parent) as pool:
         yield from pool.imap(fn, jobs)
 
 

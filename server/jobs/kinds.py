@@ -323,6 +323,13 @@ def _kill_pool(pool: cf.ProcessPoolExecutor) -> None:
             process.join(5.0)
 
 
+def _guarded_init(initializer: Callable[..., None], *args: Any) -> None:
+    from core.worker_guard import exit_with_parent  # a killed job worker leaves no orphans computing
+
+    exit_with_parent()
+    initializer(*args)
+
+
 def _pool_map(
     *,
     n_workers: int,
@@ -335,8 +342,8 @@ def _pool_map(
 ) -> None:
     """``fn`` over ``items`` in ``n_workers`` spawned processes; ``on_result(k, result)`` as each
     finishes. Cancellation is checked every second; on any error the pool is terminated at once."""
-    pool = cf.ProcessPoolExecutor(max_workers=n_workers, mp_context=_SPAWN, initializer=initializer,
-                                  initargs=initargs)
+    pool = cf.ProcessPoolExecutor(max_workers=n_workers, mp_context=_SPAWN, initializer=_guarded_init,
+                                  initargs=(initializer, *initargs))
     try:
         pending = {pool.submit(fn, item): k for k, item in enumerate(items)}
         while pending:

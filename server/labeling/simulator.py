@@ -104,8 +104,13 @@ class SimulationService:
 
     # -- lifecycle --------------------------------------------------------------------------------
 
+    def _new_pool(self) -> cf.ProcessPoolExecutor:
+        from core.worker_guard import exit_with_parent  # a killed server leaves no simulating orphans
+
+        return cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=_SPAWN, initializer=exit_with_parent)
+
     def start(self) -> None:
-        self._pool = cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=_SPAWN)
+        self._pool = self._new_pool()
         self._writer = threading.Thread(target=self._write_loop, name="candidate-writer", daemon=True)
         self._writer.start()
 
@@ -196,7 +201,7 @@ class SimulationService:
 
     def _replace_broken_pool(self) -> None:
         # A worker died (killed, crashed in native code): the pool refuses all work from then on.
-        old, self._pool = self._pool, cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=_SPAWN)
+        old, self._pool = self._pool, self._new_pool()
         self._pool_broken = False
         if old is not None:
             old.shutdown(wait=False, cancel_futures=True)
