@@ -107,14 +107,14 @@ def run_label(args: argparse.Namespace) -> int:
         raise CliError("--resume continues the executions in --out, --append adds new ones: pick one")
     seed = LABEL_SEED if args.seed is None else args.seed
     try:
-        broaden = tuple(int(w) for w in args.broaden.split(",")) if args.broaden else ()
-        params = OracleParams(n_candidates=args.n_candidates, max_simulations=args.max_simulations, broaden=broaden)
+        params = OracleParams(n_candidates=args.n_candidates, max_simulations=args.max_simulations,
+                              broaden=OracleParams.parse_broaden(args.broaden))
     except ValueError as error:
         raise CliError(f"--broaden {args.broaden}: {error}") from None
     # how the executions were drawn and searched: what --resume must match
     made_by: dict[str, int | str] = {"oracle_seed": seed, "oracle_n_candidates": params.n_candidates,
                                      "oracle_max_simulations": params.max_simulations}
-    if broaden:
+    if params.broaden:
         made_by["oracle_broaden"] = args.broaden
     kept = _resumable(out, task.name, args.n, made_by) if args.resume else LabelSet((), (), task.name)
     done_ids = {r.execution_id for r in kept.runs}

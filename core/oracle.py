@@ -68,6 +68,11 @@ class OracleParams:
     def widths(self) -> tuple[int, ...]:
         return (*self.broaden, self.n_candidates)
 
+    @staticmethod
+    def parse_broaden(text: str) -> tuple[int, ...]:
+        """``"2,4"`` -> (2, 4); ``""`` -> ()."""
+        return tuple(int(w) for w in text.split(",")) if text else ()
+
 
 @dataclass(frozen=True, eq=False)
 class OracleResult:

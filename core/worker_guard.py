@@ -10,9 +10,15 @@ from __future__ import annotations
 import os
 import threading
 
+_watching = False
+
 
 def exit_with_parent(poll_seconds: float = 1.0) -> None:
-    """Start a daemon thread that ends this process as soon as its parent process is gone."""
+    """Start (once per process) a daemon thread that ends this process as soon as its parent is gone."""
+    global _watching
+    if _watching:
+        return
+    _watching = True
     parent = os.getppid()
 
     def watch() -> None:

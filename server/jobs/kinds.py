@@ -184,8 +184,8 @@ class AutoLabelParams(BaseModel):
     def oracle_params(self) -> Any:
         from core.oracle import OracleParams
 
-        broaden = tuple(int(w) for w in self.broaden.split(",")) if self.broaden else ()
-        return OracleParams(n_candidates=self.n_candidates, max_simulations=self.max_simulations, broaden=broaden)
+        return OracleParams(n_candidates=self.n_candidates, max_simulations=self.max_simulations,
+                            broaden=OracleParams.parse_broaden(self.broaden))
 
     @model_validator(mode="after")
     def _valid_search(self) -> AutoLabelParams:
