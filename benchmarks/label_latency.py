@@ -9,14 +9,12 @@ The server is a real uvicorn process (temporary SQLite file), the browser Debian
 Each run starts a new execution from the library's start state; the first run is reported
 separately (cold: process pool and registration kernels warming up). The browser's CPU time in each
 run is printed too: headless chromium renders the viser view in software (SwiftShader) on the cores
-the simulation workers use, which a labeler's own browser and GPU would not. ``--browser-nice 19``
-runs the browser at the lowest priority, closer to that setting (the page is still fully live).
+the simulation workers use, which a labeler's own browser and GPU would not.
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
 import os
 import statistics
@@ -76,16 +74,13 @@ def cpu_seconds(pids: list[int]) -> float:
     return ticks / os.sysconf("SC_CLK_TCK")
 
 
-def measure(page, url: str, n_candidates: int, timeout_s: float, nice: int) -> tuple[float, float, float, float]:
+def measure(page, url: str, n_candidates: int, timeout_s: float) -> tuple[float, float, float, float]:
     page.goto(f"{url}/label")
     page.wait_for_selector("body[data-ready='1']")
     page.select_option("#task", "overhand")
     page.select_option("#start-from", "library_start")
     page.evaluate("document.activeElement.blur()")
-    pids = browser_pids()
-    for pid in pids:  # renderer processes come and go with pages: set on every run
-        with contextlib.suppress(OSError):
-            os.setpriority(os.PRIO_PROCESS, pid, nice)
+    pids = browser_pids()  # renderer processes come and go with pages: listed on every run
     cpu0 = cpu_seconds(pids)
     t0 = time.perf_counter()
     page.keyboard.press("n")
@@ -114,7 +109,6 @@ def main() -> int:
     parser.add_argument("--candidates", type=int, default=10)
     parser.add_argument("--sim-workers", type=int, default=2)
     parser.add_argument("--timeout", type=float, default=120.0)
-    parser.add_argument("--browser-nice", type=int, default=0, help="nice value of the browser processes (0-19)")
     args = parser.parse_args()
 
     from playwright.sync_api import sync_playwright
@@ -141,14 +135,13 @@ def main() -> int:
                 context = browser.new_context(viewport={"width": 1400, "height": 900})
                 context.add_init_script("localStorage.setItem('knotlab.labeler', 'bench');")
                 page = context.new_page()
-                results = [measure(page, server.url, n_candidates, args.timeout, args.browser_nice)
+                results = [measure(page, server.url, n_candidates, args.timeout)
                            for _ in range(args.runs)]
                 browser.close()
         finally:
             server.stop()
     print(f"library: {library.name if args.library else 'scripted overhand x3'} ({n_segments} segments), "
-          f"{args.sim_workers} simulation workers, {n_candidates} candidates simulated per step, "
-          f"browser nice {args.browser_nice}")
+          f"{args.sim_workers} simulation workers, {n_candidates} candidates simulated per step")
     for i, (first, every, sim, browser_cpu) in enumerate(results):
         print(f"run {i + 1}{' (cold)' if i == 0 else ''}: first candidate playable {first:.2f} s, "
               f"all {n_candidates} simulated {every:.2f} s (median simulation {sim:.2f} s per candidate; "
