@@ -6,10 +6,16 @@ Target on the development machine: <= 2 s and <= 6 s.
     python benchmarks/label_latency.py --library core/data/overhand_library.h5 --runs 3
 
 The server is a real uvicorn process (temporary SQLite file), the browser Debian's headless chromium.
-Each run starts a new execution from the library's start state; the first run is reported
-separately (cold: process pool and registration kernels warming up). The browser's CPU time in each
-run is printed too: headless chromium renders the viser view in software (SwiftShader) on the cores
-the simulation workers use, which a labeler's own browser and GPU would not.
+Each run starts a new execution from a library start state. The first run is reported separately
+(cold: process pool and registration kernels warming up, nothing prepared). Then each round times
+two starts, each after the server has finished preparing the next random start (as it does while
+an expert labels the current execution):
+* on demand: a start with a seed typed in, which is never prepared, so every candidate is simulated
+  after pressing "start";
+* prepared: a random start, which takes the prepared one (``server.labeling.prepared_starts``).
+The browser's CPU time in each run is printed too: headless chromium renders the viser view in
+software (SwiftShader) on the cores the simulation workers use, which a labeler's own browser and
+GPU would not.
 """
 
 from __future__ import annotations
@@ -74,11 +80,26 @@ def cpu_seconds(pids: list[int]) -> float:
     return ticks / os.sysconf("SC_CLK_TCK")
 
 
-def measure(page, url: str, n_candidates: int, timeout_s: float) -> tuple[float, float, float, float]:
+def wait_until_prepared(url: str, n_candidates: int, timeout_s: float) -> float:
+    """Seconds until the server's prepared random start has all its candidates simulated."""
+    t0 = time.perf_counter()
+    while True:
+        starts = httpx.get(f"{url}/api/executions/prepared-starts", timeout=30).json()
+        if any(s["candidates_ready"] >= n_candidates for s in starts):
+            return time.perf_counter() - t0
+        if time.perf_counter() - t0 > timeout_s:
+            raise TimeoutError(f"no start prepared in {timeout_s} s: {starts}")
+        time.sleep(0.2)
+
+
+def measure(page, url: str, n_candidates: int, timeout_s: float, *,
+            seed: int | None) -> tuple[float, float, float, float]:
     page.goto(f"{url}/label")
     page.wait_for_selector("body[data-ready='1']")
     page.select_option("#task", "overhand")
     page.select_option("#start-from", "library_start")
+    if seed is not None:
+        page.fill("#seed", str(seed))
     page.evaluate("document.activeElement.blur()")
     pids = browser_pids()  # renderer processes come and go with pages: listed on every run
     cpu0 = cpu_seconds(pids)
@@ -135,20 +156,28 @@ def main() -> int:
                 context = browser.new_context(viewport={"width": 1400, "height": 900})
                 context.add_init_script("localStorage.setItem('knotlab.labeler', 'bench');")
                 page = context.new_page()
-                results = [measure(page, server.url, n_candidates, args.timeout)
-                           for _ in range(args.runs)]
+                cold = measure(page, server.url, n_candidates, args.timeout, seed=None)
+                on_demand, prepared, preparing = [], [], []
+                for i in range(args.runs):
+                    preparing.append(wait_until_prepared(server.url, n_candidates, args.timeout))
+                    on_demand.append(measure(page, server.url, n_candidates, args.timeout, seed=i + 1))
+                    wait_until_prepared(server.url, n_candidates, args.timeout)
+                    prepared.append(measure(page, server.url, n_candidates, args.timeout, seed=None))
                 browser.close()
         finally:
             server.stop()
     print(f"library: {library.name if args.library else 'scripted overhand x3'} ({n_segments} segments), "
           f"{args.sim_workers} simulation workers, {n_candidates} candidates simulated per step")
-    for i, (first, every, sim, browser_cpu) in enumerate(results):
-        print(f"run {i + 1}{' (cold)' if i == 0 else ''}: first candidate playable {first:.2f} s, "
-              f"all {n_candidates} simulated {every:.2f} s (median simulation {sim:.2f} s per candidate; "
-              f"browser CPU {browser_cpu:.1f} s)")
-    warm = results[1:] or results
-    print(f"warm median: first playable {statistics.median(r[0] for r in warm):.2f} s (target <= 2 s), "
-          f"all {n_candidates} {statistics.median(r[1] for r in warm):.2f} s (target <= 6 s)")
+    runs = [("cold", cold)] + [(f"{kind} {i + 1}", r) for i in range(args.runs)
+                               for kind, r in (("on demand", on_demand[i]), ("prepared", prepared[i]))]
+    for name, (first, every, sim, browser_cpu) in runs:
+        print(f"{name}: first candidate playable {first:.2f} s, all {n_candidates} simulated {every:.2f} s "
+              f"(median simulation {sim:.2f} s per candidate; browser CPU {browser_cpu:.1f} s)")
+    print(f"preparing the next start took {statistics.median(preparing):.1f} s (median) in the background "
+          "after the previous random start")
+    for kind, results in (("on demand", on_demand), ("prepared", prepared)):
+        print(f"{kind} median: first playable {statistics.median(r[0] for r in results):.2f} s (target <= 2 s), "
+              f"all {n_candidates} {statistics.median(r[1] for r in results):.2f} s (target <= 6 s)")
     return 0
 
 

@@ -52,7 +52,8 @@ from server.labeling import sim_worker
 from server.labeling.events import EventBroker
 from server.labeling.libraries import LibraryRegistry, LoadedLibrary, component_dict
 from server.labeling.model_scores import ModelScorer, StepScores
-from server.labeling.simulator import SimulationService, state_digest
+from server.labeling.prepared_starts import PreparedStart, StartKey, StartPreparer
+from server.labeling.simulator import SimulationService, result_values, state_digest
 from server.labeling.tasks import TaskInfo, perturbation_available, task_info
 from server.settings import Settings
 
@@ -74,6 +75,7 @@ class LabelingContext:
     simulator: SimulationService
     broker: EventBroker
     viewer: Any = None  # server.viewer.bridge.ViewerBridge, if running
+    starts: StartPreparer | None = None  # the next random start of each task, prepared in idle worker time
     scorer: ModelScorer = field(default_factory=ModelScorer)
 
     def changed(self, execution_id: int) -> None:
@@ -299,23 +301,62 @@ def start_execution(session: Session, ctx: LabelingContext, body: Any, labeler: 
     if body.library is not None and body.library != lib.name:
         raise _error(status.HTTP_422_UNPROCESSABLE_CONTENT,
                      f"library {body.library!r} is not loaded for task {body.task!r}; this server has {lib.name!r}")
-    seed = body.seed if body.seed is not None else secrets.randbelow(2**31)
     mode = body.initial_state_from or ("perturbed" if perturbation_available() else "library_start")
-    state = _initial_state(ctx, lib, info, seed=seed, mode=mode, start_segment=body.start_segment)
+    random_start = body.seed is None and body.start_segment is None
+    key: StartKey = (body.task, mode, lib.row_id)
+    prepared = ctx.starts.take(key) if random_start and ctx.starts is not None else None
+    if prepared is not None:
+        seed, (state, cloud, candidates) = prepared.seed, (prepared.state, prepared.cloud, prepared.candidates)
+    else:
+        seed = body.seed if body.seed is not None else secrets.randbelow(2**31)
+        state = _initial_state(ctx, lib, info, seed=seed, mode=mode, start_segment=body.start_segment)
+        state, cloud, candidates = _prepare_step(state, info, lib)
     execution = Execution(task=body.task, seed=seed, library_id=lib.row_id, initial_state=state,
                           status=ExecutionStatus.IN_PROGRESS, source=ExecutionSource.HUMAN,
                           step_limit=info.max_actions, labeler_id=labeler.id)
-    state, cloud, candidates = _prepare_step(state, info, lib)
     step = Step(index=0, state=state, cloud_xyz=cloud, candidates=candidates)
     execution.steps = [step]
+    if prepared is not None:
+        _fill_in_prepared(candidates, prepared)
     session.add(execution)
     session.commit()
+    if prepared is not None:
+        _adopt_running(ctx, step, lib, info, prepared)
     _auto_simulate(session, ctx, execution, step, lib, info)
+    if random_start and ctx.starts is not None:
+        ctx.starts.prepare(key, lib, info, lambda s: _prepare_step(
+            _initial_state(ctx, lib, info, seed=s, mode=mode, start_segment=None, in_background=True), info, lib))
     return execution.id
 
 
+def _fill_in_prepared(candidates: list[Candidate], prepared: PreparedStart) -> None:
+    now = utcnow()
+    finished = prepared.finished()
+    for candidate in candidates:
+        out = finished.get(candidate.segment_name)
+        if out is not None:
+            for column, value in result_values(out).items():
+                setattr(candidate, column, value)
+            candidate.requested_at = now
+
+
+def _adopt_running(ctx: LabelingContext, step: Step, lib: LoadedLibrary, info: TaskInfo,
+                   prepared: PreparedStart) -> None:
+    """Prepared simulations still running finish into the new execution's candidates."""
+    seq = ctx.simulator.next_request_seq()
+    for candidate in step.candidates:
+        future = prepared.simulations.get(candidate.segment_name)
+        if candidate.sim_status != CandidateStatus.PENDING or future is None or future.cancelled():
+            continue
+        segment = lib.library[candidate.segment_name]
+        request = ctx.simulator.make_request(candidate=candidate, step=step, segment=segment, mdp=info.mdp,
+                                             request_seq=seq)
+        if ctx.simulator.adopt(request, future):
+            ctx.broker.publish(step.execution_id, "candidate", candidate_public(candidate, info.goal))
+
+
 def _initial_state(ctx: LabelingContext, lib: LoadedLibrary, info: TaskInfo, *, seed: int, mode: str,
-                   start_segment: str | None) -> np.ndarray:
+                   start_segment: str | None, in_background: bool = False) -> np.ndarray:
     if start_segment is not None:
         try:
             segment = lib.library[start_segment]
@@ -334,7 +375,10 @@ def _initial_state(ctx: LabelingContext, lib: LoadedLibrary, info: TaskInfo, *, 
             raise _error(status.HTTP_422_UNPROCESSABLE_CONTENT,
                          "perturbed initial states need core.tasks.perturb, which this installation lacks; "
                          "use initial_state_from='library_start'")
-        state = ctx.simulator.call(sim_worker.perturbed_start, info.mdp, state, seed)
+        if in_background:  # preparing a start: only in worker time that candidates leave idle
+            state = ctx.simulator.run_in_background(sim_worker.perturbed_start, info.mdp, state, seed).result()
+        else:
+            state = ctx.simulator.call(sim_worker.perturbed_start, info.mdp, state, seed)
     return state
 
 

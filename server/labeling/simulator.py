@@ -14,6 +14,9 @@ Design:
 - On a clean stop, running candidates go back to pending (still requested); after a crash the next
   start does the same (``reset_running``) and re-queues them (``LabelingService.recover``): the
   database never shows a candidate as done without its result.
+- Background work (``run_in_background``, e.g. preparing the next execution's start) uses only
+  the time candidates leave idle: it starts when no candidate is queued, one job at a time, so
+  with two or more workers a labeler's next request always finds a free one.
 """
 
 from __future__ import annotations
@@ -70,6 +73,31 @@ class SimRequest:
 Listener = Callable[[int, int], None]  # (execution_id, candidate_id) after a status change
 
 
+@dataclass
+class _BackgroundJob:
+    func: Callable[..., Any]
+    args: tuple[Any, ...]
+    result: cf.Future[Any] = field(default_factory=cf.Future)
+
+
+def result_values(out: SimOutput) -> dict[str, Any]:
+    """The candidate columns a finished simulation fills in."""
+    return {
+        "sim_status": CandidateStatus.DONE,
+        "error": None,
+        "knot_type": out.knot_type,
+        "n_crossings": out.n_crossings,
+        "failure_cause": out.failure,
+        "outcome_state": out.outcome_state_l13,
+        "replay_rope": out.replay_rope_tk3,
+        "replay_grippers": out.replay_grippers_tg44,
+        "replay_opening": out.replay_opening_tg,
+        "replay_time": out.replay_time_t,
+        "sim_seconds": out.sim_seconds,
+        "updated_at": utcnow(),
+    }
+
+
 def reset_running(session_factory: sessionmaker[Session]) -> int:
     """Running candidates (their process is gone) become pending again; returns how many."""
     with session_factory() as session:
@@ -96,7 +124,9 @@ class SimulationService:
         self._queue: list[SimRequest] = []
         self._known: set[tuple[int, str]] = set()  # (candidate id, state digest) queued or in flight
         self._in_flight: dict[cf.Future[SimOutput], SimRequest] = {}
-        self._results: queue.Queue[tuple[SimRequest, cf.Future[SimOutput]] | None] = queue.Queue()
+        self._results: queue.Queue[tuple[SimRequest | _BackgroundJob, cf.Future[Any]] | None] = queue.Queue()
+        self._background: list[_BackgroundJob] = []  # first in, first out
+        self._background_running: _BackgroundJob | None = None
         self._writer: threading.Thread | None = None
         self._seq = itertools.count()
         self._stopping = False
@@ -125,10 +155,27 @@ class SimulationService:
         assert self._pool is not None
         return self._pool.submit(func, *args).result(timeout=timeout)
 
+    def run_in_background(self, func: Callable[..., Any], *args: Any) -> cf.Future[Any]:
+        """Queue ``func(*args)`` for a worker that candidate simulations leave idle (see the module
+        docstring); the returned future can be cancelled until the job starts."""
+        job = _BackgroundJob(func, args)
+        with self._lock:
+            if self._stopping:
+                job.result.cancel()
+                return job.result
+            self._background.append(job)
+        self._fill()
+        return job.result
+
     def stop(self) -> None:
         with self._lock:
             self._stopping = True
             self._queue.clear()
+            for job in self._background:
+                job.result.cancel()
+            self._background.clear()
+            if self._background_running is not None and not self._background_running.result.done():
+                self._background_running.result.set_exception(RuntimeError("the simulation service stopped"))
             running = [request.candidate_id for request in self._in_flight.values()]
         pool, self._pool = self._pool, None
         if pool is not None:
@@ -185,6 +232,21 @@ class SimulationService:
         self._fill()
         return added
 
+    def adopt(self, request: SimRequest, future: cf.Future[SimOutput]) -> bool:
+        """Let a simulation already under way (a background job's future) fill in ``request``'s
+        candidate when it finishes, as if it had been queued for it; False if it is queued already."""
+        with self._lock:
+            if self._stopping or request.key in self._known:
+                return False
+            self._known.add(request.key)
+        if not self._mark_running(request):
+            with self._lock:
+                self._known.discard(request.key)
+            return False
+        future.add_done_callback(lambda f: self._results.put((request, f)))
+        self._notify(request)
+        return True
+
     def drop_step(self, step_id: int) -> None:
         """Forget queued (not running) work of a step; its candidates stay requested and pending."""
         with self._lock:
@@ -212,7 +274,8 @@ class SimulationService:
         with self._lock:
             if self._pool_broken and not self._stopping and not self._in_flight:
                 self._replace_broken_pool()
-            while self._queue and len(self._in_flight) < self.workers and self._pool is not None:
+            busy = len(self._in_flight) + (self._background_running is not None)
+            while self._queue and busy < self.workers and self._pool is not None:
                 request = heapq.heappop(self._queue)
                 if not self._mark_running(request):
                     self._known.discard(request.key)  # deleted or finished meanwhile
@@ -225,8 +288,38 @@ class SimulationService:
                 self._in_flight[future] = request
                 future.add_done_callback(lambda f, r=request: self._results.put((r, f)))
                 started.append(request)
+                busy += 1
+            self._start_background(busy)
         for request in started:
             self._notify(request)
+
+    def _start_background(self, busy: int) -> None:
+        # under self._lock, after the candidates: only into a worker that no candidate wants
+        while (not self._queue and self._background_running is None and self._background and busy < self.workers
+               and self._pool is not None):
+            job = self._background.pop(0)
+            if not job.result.set_running_or_notify_cancel():
+                continue  # cancelled while queued
+            try:
+                future = self._pool.submit(job.func, *job.args)
+            except RuntimeError as error:  # the pool is shutting down
+                job.result.set_exception(error)
+                return
+            self._background_running = job
+            future.add_done_callback(lambda f, j=job: self._results.put((j, f)))
+
+    def _finish_background(self, job: _BackgroundJob, future: cf.Future[Any]) -> None:
+        error = cf.CancelledError() if future.cancelled() else future.exception()
+        with self._lock:
+            self._background_running = None
+            if isinstance(error, cf.process.BrokenProcessPool) and not self._stopping:
+                self._pool_broken = True
+        if job.result.done():  # failed by stop()
+            return
+        if error is not None:
+            job.result.set_exception(error)
+        else:
+            job.result.set_result(future.result())
 
     def _mark_running(self, request: SimRequest) -> bool:
         with self.session_factory() as session:
@@ -263,6 +356,11 @@ class SimulationService:
             if item is None:
                 return
             request, future = item
+            if isinstance(request, _BackgroundJob):
+                self._finish_background(request, future)
+                if not self._stopping:
+                    self._fill()
+                continue
             broken = not future.cancelled() and isinstance(future.exception(), cf.process.BrokenProcessPool)
             with self._lock:
                 self._in_flight.pop(future, None)
@@ -298,21 +396,7 @@ class SimulationService:
             log.warning("candidate %s (%s) failed: %s", request.candidate_id, request.segment_name, text)
             values = {"sim_status": CandidateStatus.ERROR, "error": text[:2000]}
         else:
-            out = future.result()
-            values = {
-                "sim_status": CandidateStatus.DONE,
-                "error": None,
-                "knot_type": out.knot_type,
-                "n_crossings": out.n_crossings,
-                "failure_cause": out.failure,
-                "outcome_state": out.outcome_state_l13,
-                "replay_rope": out.replay_rope_tk3,
-                "replay_grippers": out.replay_grippers_tg44,
-                "replay_opening": out.replay_opening_tg,
-                "replay_time": out.replay_time_t,
-                "sim_seconds": out.sim_seconds,
-                "updated_at": utcnow(),
-            }
+            values = result_values(future.result())
         with self.session_factory() as session:
             state = session.scalar(select(Step.state).where(Step.id == request.step_id))
             if state is None or state_digest(state) != request.state_sha:

@@ -28,6 +28,7 @@ from server.schemas.labeling import (
     CommitRequest,
     CurrentStep,
     ExecutionCreate,
+    PreparedStartPublic,
     Replay,
     ResampleRequest,
     SimulateRequest,
@@ -98,12 +99,26 @@ def list_executions(
     return Page(items=items, total=total, limit=limit, offset=offset)
 
 
+@router.get(
+    "/prepared-starts",
+    summary="Starts prepared for the next random execution of each task",
+    description="After a start with a random seed, the server prepares the next one of the same task and "
+    "`initial_state_from` in worker time the candidate simulations leave idle (server setting `prepare_starts`): "
+    "its initial state and its top `auto_simulate` candidates. The next random start takes it.",
+    response_model=list[PreparedStartPublic],
+)
+def list_prepared_starts(labeling: LabelingDep) -> list[PreparedStartPublic]:
+    starts = labeling.starts.summaries() if labeling.starts is not None else []
+    return [PreparedStartPublic(**s) for s in starts]
+
+
 @router.post(
     "",
     summary="Start an execution",
     description="Creates an execution of `task` from an initial state (see `initial_state_from`), its step 0 "
     "with the observed cloud and every library segment ranked by cheap registration cost; the top candidates "
-    "start simulating at once (server setting `auto_simulate`).",
+    "start simulating at once (server setting `auto_simulate`). A start without `seed` and `start_segment` "
+    "takes the prepared start if its state is ready (see `GET /executions/prepared-starts`).",
     status_code=status.HTTP_201_CREATED,
     response_model=ExecutionPublic,
     responses=error_responses(400, 403, 422),

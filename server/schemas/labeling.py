@@ -36,6 +36,15 @@ class ExecutionCreate(_Body):
     )
 
 
+class PreparedStartPublic(BaseModel):
+    task: str
+    initial_state_from: InitialStateFrom
+    seed: int
+    state_ready: bool
+    candidates_ready: int = Field(description="Prepared candidates simulated so far.")
+    candidates_total: int
+
+
 class VersionedBody(_Body):
     expected_version: int | None = Field(
         None, description="The execution version this request was made against; 409 if it changed since."
