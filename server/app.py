@@ -34,7 +34,7 @@ from server.jobs.service import mark_running_jobs_interrupted
 from server.jobs.worker import JobWorker
 from server.labeling.events import EventBroker
 from server.labeling.libraries import LibraryRegistry, default_library_paths
-from server.labeling.prepared_starts import StartPreparer
+from server.labeling.prepared import Preparer
 from server.labeling.service import LabelingContext, recover
 from server.labeling.simulator import SimulationService, reset_running
 from server.labeling.tasks import task_info
@@ -118,8 +118,8 @@ def _start_labeling(settings: Settings, session_factory: sessionmaker[Session]) 
                                simulator=simulator, broker=EventBroker())
     simulator.listener = labeling.candidate_changed
     simulator.start()
-    if settings.prepare_starts:
-        labeling.starts = StartPreparer(simulator, count=settings.auto_simulate, max_frames=settings.replay_max_frames)
+    if settings.prepare_ahead:
+        labeling.preparer = Preparer(simulator, count=settings.auto_simulate, max_frames=settings.replay_max_frames)
     if libraries.loaded:
         first = next(iter(libraries.loaded.values()))
         simulator.warm_up(task_info(first.task).mdp)

@@ -14,7 +14,8 @@ by ``settings_from_env`` (the app factory calls it when it is given no settings)
     KNOTLAB_LIBRARY_PATHS              task=path,... demonstration libraries  the shipped core/data/{task}_library.h5
     KNOTLAB_SIM_WORKERS                processes simulating candidates     2
     KNOTLAB_AUTO_SIMULATE              candidates simulated when a step opens (0 = on request only)  10
-    KNOTLAB_PREPARE_STARTS             prepare the next random start in idle worker time (1/0)  1
+    KNOTLAB_PREPARE_AHEAD              prepare the next random start and likely next step in idle
+                                       worker time (1/0; server.labeling.prepared)  1
     KNOTLAB_REPLAY_MAX_FRAMES          frames kept per candidate replay     60
     KNOTLAB_VISER                      run the viser 3-D viewer (1/0)       1
     KNOTLAB_VISER_PORT                 its port (0 = any free; viser moves to port+1 if busy)  8080
@@ -65,7 +66,7 @@ class Settings:
     library_paths: tuple[tuple[str, str], ...] | None = None
     sim_workers: int = 2
     auto_simulate: int = 10
-    prepare_starts: bool = True  # prepare the next random start in idle worker time (server.labeling.prepared_starts)
+    prepare_ahead: bool = True  # the next random start and likely next step (server.labeling.prepared)
     replay_max_frames: int = 60
     viser_enabled: bool = True
     viser_port: int = 8080
@@ -176,7 +177,7 @@ def settings_from_env(environ: Mapping[str, str] | None = None) -> Settings:
         library_paths=_parse(env, "LIBRARY_PATHS", _library_paths, None),
         sim_workers=_parse(env, "SIM_WORKERS", int, defaults.sim_workers),
         auto_simulate=_parse(env, "AUTO_SIMULATE", int, defaults.auto_simulate),
-        prepare_starts=_parse(env, "PREPARE_STARTS", _bool, defaults.prepare_starts),
+        prepare_ahead=_parse(env, "PREPARE_AHEAD", _bool, defaults.prepare_ahead),
         replay_max_frames=_parse(env, "REPLAY_MAX_FRAMES", int, defaults.replay_max_frames),
         viser_enabled=_parse(env, "VISER", _bool, defaults.viser_enabled),
         viser_port=_parse(env, "VISER_PORT", int, defaults.viser_port),

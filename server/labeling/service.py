@@ -52,9 +52,9 @@ from server.labeling import sim_worker
 from server.labeling.events import EventBroker
 from server.labeling.libraries import LibraryRegistry, LoadedLibrary, component_dict
 from server.labeling.model_scores import ModelScorer, StepScores
-from server.labeling.prepared_starts import PreparedStart, StartKey, StartPreparer
+from server.labeling.prepared import PreparedStep, Preparer, start_key, step_key
 from server.labeling.simulator import SimulationService, result_values, state_digest
-from server.labeling.tasks import TaskInfo, perturbation_available, task_info
+from server.labeling.tasks import TaskInfo, known_tasks, perturbation_available, task_info
 from server.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -75,11 +75,13 @@ class LabelingContext:
     simulator: SimulationService
     broker: EventBroker
     viewer: Any = None  # server.viewer.bridge.ViewerBridge, if running
-    starts: StartPreparer | None = None  # the next random start of each task, prepared in idle worker time
+    preparer: Preparer | None = None  # next starts and next steps, prepared in idle worker time
     scorer: ModelScorer = field(default_factory=ModelScorer)
 
     def changed(self, execution_id: int) -> None:
         """After a committed change of an execution: tell its pages and viewers."""
+        if self.preparer is not None:  # whatever was prepared for its old current step
+            self.preparer.discard(step_key(execution_id))
         self.broker.publish(execution_id, "execution", {"execution_id": execution_id})
         if self.viewer is not None:
             self.viewer.execution_changed(execution_id)
@@ -93,6 +95,8 @@ class LabelingContext:
             has_replay = session.scalar(select(Candidate.replay_rope.is_not(None)).where(Candidate.id == candidate_id))
             payload = candidate_public(candidate, goal, has_replay=bool(has_replay))
         self.broker.publish(execution_id, "candidate", payload)
+        if payload["status"] in ("done", "error"):
+            prepare_likely_next_step(self, execution_id)
 
 
 def _error(code: int, detail: str) -> HTTPException:
@@ -303,10 +307,11 @@ def start_execution(session: Session, ctx: LabelingContext, body: Any, labeler: 
                      f"library {body.library!r} is not loaded for task {body.task!r}; this server has {lib.name!r}")
     mode = body.initial_state_from or ("perturbed" if perturbation_available() else "library_start")
     random_start = body.seed is None and body.start_segment is None
-    key: StartKey = (body.task, mode, lib.row_id)
-    prepared = ctx.starts.take(key) if random_start and ctx.starts is not None else None
+    key = start_key(body.task, mode, lib.row_id)
+    prepared = ctx.preparer.take(key) if random_start and ctx.preparer is not None else None
     if prepared is not None:
-        seed, (state, cloud, candidates) = prepared.seed, (prepared.state, prepared.cloud, prepared.candidates)
+        assert prepared.seed is not None and prepared.state is not None
+        seed, state, cloud, candidates = prepared.seed, prepared.state, prepared.cloud, prepared.candidates
     else:
         seed = body.seed if body.seed is not None else secrets.randbelow(2**31)
         state = _initial_state(ctx, lib, info, seed=seed, mode=mode, start_segment=body.start_segment)
@@ -323,13 +328,50 @@ def start_execution(session: Session, ctx: LabelingContext, body: Any, labeler: 
     if prepared is not None:
         _adopt_running(ctx, step, lib, info, prepared)
     _auto_simulate(session, ctx, execution, step, lib, info)
-    if random_start and ctx.starts is not None:
-        ctx.starts.prepare(key, lib, info, lambda s: _prepare_step(
-            _initial_state(ctx, lib, info, seed=s, mode=mode, start_segment=None, in_background=True), info, lib))
+    if random_start and ctx.preparer is not None:
+        next_seed = secrets.randbelow(2**31)
+        ctx.preparer.prepare(key, lib, info, lambda: _prepare_step(_initial_state(
+            ctx, lib, info, seed=next_seed, mode=mode, start_segment=None, in_background=True), info, lib),
+            seed=next_seed)
+    prepare_likely_next_step(ctx, execution.id)  # its candidates may all be simulated already
     return execution.id
 
 
-def _fill_in_prepared(candidates: list[Candidate], prepared: PreparedStart) -> None:
+def prepare_likely_next_step(ctx: LabelingContext, execution_id: int) -> None:
+    """Once the requested candidates of an execution's current step are simulated, prepare the step
+    after the commit the expert most likely makes: the model's pick among the candidates that end
+    in neither a failure nor the knot, or without a model the best-ranked of them. Nothing if a
+    candidate ties the knot (committing it ends the execution) or the next commit uses up the limit."""
+    if ctx.preparer is None:
+        return
+    with ctx.session_factory() as session:
+        execution = session.get(Execution, execution_id, options=[defer(Execution.initial_state)])
+        lib = ctx.libraries.by_row_id(execution.library_id) if execution is not None else None
+        if (execution is None or lib is None or execution.status != ExecutionStatus.IN_PROGRESS
+                or execution.task not in known_tasks()):
+            return
+        info = task_info(execution.task)
+        steps = _steps(session, execution_id)
+        if sum(1 for s in steps if s.action is not None) + 1 >= execution.step_limit:
+            return
+        requested = [c for c in _candidates(session, steps[-1].id) if c.requested_at is not None]
+        if not requested or any(c.sim_status in (CandidateStatus.PENDING, CandidateStatus.RUNNING) for c in requested):
+            return
+        done = [c for c in requested if c.sim_status == CandidateStatus.DONE]
+        if any(c.knot_type == info.goal for c in done):
+            return
+        progressing = [c for c in done if c.failure_cause is None]
+        if not progressing:
+            return
+        scores = _step_scores(session, ctx, execution, steps[-1])
+        guess = (max(progressing, key=lambda c: (scores.q_by_segment.get(c.segment_name, -np.inf), -c.rank))
+                 if scores is not None else progressing[0])
+        outcome = np.asarray(session.scalar(select(Candidate.outcome_state).where(Candidate.id == guess.id)))
+    ctx.preparer.prepare(step_key(execution_id), lib, info, lambda: _prepare_step(outcome, info, lib),
+                         source=state_digest(outcome))
+
+
+def _fill_in_prepared(candidates: list[Candidate], prepared: PreparedStep) -> None:
     now = utcnow()
     finished = prepared.finished()
     for candidate in candidates:
@@ -341,8 +383,8 @@ def _fill_in_prepared(candidates: list[Candidate], prepared: PreparedStart) -> N
 
 
 def _adopt_running(ctx: LabelingContext, step: Step, lib: LoadedLibrary, info: TaskInfo,
-                   prepared: PreparedStart) -> None:
-    """Prepared simulations still running finish into the new execution's candidates."""
+                   prepared: PreparedStep) -> None:
+    """Prepared simulations still running finish into the new step's candidates."""
     seq = ctx.simulator.next_request_seq()
     for candidate in step.candidates:
         future = prepared.simulations.get(candidate.segment_name)
@@ -524,7 +566,15 @@ def commit(session: Session, ctx: LabelingContext, execution_id: int, body: Any,
     reached = candidate.knot_type == info.goal
     final = reached or n_committed >= execution.step_limit
     # Everything slow (ranking the next state) happens before the execution row is claimed.
-    next_state, next_cloud, next_candidates = _prepare_step(candidate.outcome_state, info, None if final else lib)
+    prepared = (ctx.preparer.take(step_key(execution.id), source=state_digest(candidate.outcome_state))
+                if ctx.preparer is not None and not final else None)
+    if prepared is not None:
+        assert prepared.state is not None
+        next_state, next_cloud, next_candidates = prepared.state, prepared.cloud, prepared.candidates
+        _fill_in_prepared(next_candidates, prepared)
+    else:
+        next_state, next_cloud, next_candidates = _prepare_step(candidate.outcome_state, info,
+                                                                None if final else lib)
     _bump(session, execution)
     next_step = Step(execution_id=execution.id, index=step.index + 1, state=next_state, cloud_xyz=next_cloud,
                      candidates=next_candidates)
@@ -544,9 +594,12 @@ def commit(session: Session, ctx: LabelingContext, execution_id: int, body: Any,
         execution.finished_at = now
     _commit_or_conflict(session, execution)
     ctx.simulator.drop_step(step.id)
+    if prepared is not None:
+        _adopt_running(ctx, next_step, lib, info, prepared)
     if not final:
         _auto_simulate(session, ctx, execution, next_step, lib, info)
     ctx.changed(execution.id)
+    prepare_likely_next_step(ctx, execution.id)  # its candidates may all be simulated already
     if reached:
         try:
             on_execution_completed(ctx.session_factory, task=execution.task,

@@ -103,12 +103,12 @@ def list_executions(
     "/prepared-starts",
     summary="Starts prepared for the next random execution of each task",
     description="After a start with a random seed, the server prepares the next one of the same task and "
-    "`initial_state_from` in worker time the candidate simulations leave idle (server setting `prepare_starts`): "
+    "`initial_state_from` in worker time the candidate simulations leave idle (server setting `prepare_ahead`): "
     "its initial state and its top `auto_simulate` candidates. The next random start takes it.",
     response_model=list[PreparedStartPublic],
 )
 def list_prepared_starts(labeling: LabelingDep) -> list[PreparedStartPublic]:
-    starts = labeling.starts.summaries() if labeling.starts is not None else []
+    starts = labeling.preparer.summaries("start") if labeling.preparer is not None else []
     return [PreparedStartPublic(**s) for s in starts]
 
 

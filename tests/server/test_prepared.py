@@ -1,6 +1,7 @@
-"""The next random start, prepared in idle worker time (server.labeling.prepared_starts): background
-jobs wait for candidates and run one at a time, and a prepared start, taken in whatever state its
-simulations are, gives exactly the outcomes of the same seed started afresh."""
+"""Steps prepared in idle worker time (server.labeling.prepared): background jobs wait for
+candidates and run one at a time; a prepared start, taken in whatever state its simulations are,
+gives exactly the outcomes of the same seed started afresh; committing the likely candidate finds
+the next step simulated, with the outcomes the simulator gives."""
 
 from __future__ import annotations
 
@@ -14,10 +15,16 @@ import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import select
 
+from core.demos import read_library
+from core.mdp import Transition
+from core.sim.state import RopeState
 from db.models import Candidate, Step
 from db.session import create_db_engine, create_session_factory
+from server.labeling.prepared import step_key
 from server.labeling.simulator import SimulationService
+from server.labeling.tasks import task_info
 from tests.server.conftest import ClientFactory, labeling_settings, wait_for_candidates
+from tests.tiny_library import SEGMENTS
 
 ALICE = {"X-Knotlab-Labeler": "alice"}
 RANDOM_START = {"task": "overhand", "initial_state_from": "library_start"}
@@ -38,7 +45,7 @@ def test_background_jobs_run_one_at_a_time_and_can_be_cancelled_until_they_start
         queued = simulator.run_in_background(timed_sleep, 0.3)
         assert queued.cancel()  # the first job has not finished: this one is still queued
         spans = sorted(f.result(timeout=60) for f in futures)
-        for (_, end), (start, _) in zip(spans, spans[1:]):
+        for (_, end), (start, _) in zip(spans, spans[1:], strict=False):
             assert start >= end - 0.01  # never two at once, though two workers are idle
         assert queued.cancelled()
         waiting = simulator.run_in_background(timed_sleep, 5.0)
@@ -60,11 +67,12 @@ def _prepared(client: TestClient, *, ready: int, timeout: float = 120.0) -> dict
         time.sleep(0.1)
 
 
-def _outcomes(db_url: str, execution_id: int) -> dict[str, np.ndarray]:
+def _outcomes(db_url: str, execution_id: int, step: int = 0) -> dict[str, np.ndarray]:
     session_factory = create_session_factory(create_db_engine(db_url))
     with session_factory() as session:
         rows = session.execute(select(Candidate.segment_name, Candidate.outcome_state).join(Step)
-                               .where(Step.execution_id == execution_id, Candidate.outcome_state.is_not(None)))
+                               .where(Step.execution_id == execution_id, Step.index == step,
+                                      Candidate.outcome_state.is_not(None)))
         return {name: np.asarray(state) for name, state in rows}
 
 
@@ -95,3 +103,40 @@ def test_a_prepared_start_has_the_outcomes_of_the_same_seed_started_afresh(
         assert set(got) == set(expected) == top
         for name in top:
             np.testing.assert_array_equal(got[name], expected[name])
+
+
+def test_committing_the_likely_candidate_finds_the_next_step_simulated(
+    make_client: ClientFactory, tiny_library: Path, db_url: str
+) -> None:
+    client = make_client(**labeling_settings(tiny_library, viser_enabled=False, auto_simulate=2, sim_workers=1))
+    assert client.post("/api/labelers", json={"name": "alice"}).status_code == 201
+    start = {**RANDOM_START, "seed": 3, "start_segment": SEGMENTS[0]}  # a seeded start: not prepared
+    eid = client.post("/api/executions", json=start, headers=ALICE).json()["id"]
+    top = {c["segment"] for c in client.get(f"/api/executions/{eid}/current").json()["candidates"][:2]}
+    current = wait_for_candidates(client, eid, top)
+    # Without a model the likely commit is the best-ranked candidate that neither fails nor ties the knot.
+    likely = next(c["segment"] for c in current["candidates"] if c["status"] == "done"
+                  and c["failure_cause"] is None and not c["reaches_goal"])
+    preparer = client.app.state.labeling.preparer  # type: ignore[attr-defined]
+    deadline = time.monotonic() + 120
+    while not any(s["execution_id"] == eid and s["candidates_ready"] == 2 for s in preparer.summaries("step")):
+        assert time.monotonic() < deadline, preparer.summaries("step")
+        time.sleep(0.1)
+
+    committed = client.post(f"/api/executions/{eid}/commit", json={"step": 0, "segment": likely}, headers=ALICE)
+    assert committed.status_code == 200, committed.text
+    step1 = client.get(f"/api/executions/{eid}/current").json()
+    assert step1["step"] == 1 and [c["status"] for c in step1["candidates"][:2]] == ["done", "done"]
+    assert step_key(eid) not in {("step", s["execution_id"]) for s in preparer.summaries("step")}  # taken
+
+    library = read_library(tiny_library)
+    mdp = task_info("overhand").mdp
+    session_factory = create_session_factory(create_db_engine(db_url))
+    with session_factory() as session:
+        state = np.asarray(session.scalar(select(Step.state).where(Step.execution_id == eid, Step.index == 1)))
+    outcomes = _outcomes(db_url, eid, step=1)
+    assert len(outcomes) == 2
+    with Transition(mdp) as transition:
+        for name, outcome_state in outcomes.items():
+            expected = transition(RopeState.from_array(state, link_length=mdp.rope.link_length), library[name])
+            np.testing.assert_array_equal(outcome_state, expected.next_state.to_array())
