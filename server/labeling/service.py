@@ -79,12 +79,14 @@ class LabelingContext:
     scorer: ModelScorer = field(default_factory=ModelScorer)
 
     def changed(self, execution_id: int) -> None:
-        """After a committed change of an execution: tell its pages and viewers."""
-        if self.preparer is not None:  # whatever was prepared for its old current step
+        """After a committed change of an execution: tell its pages and viewers; what was prepared
+        for its old current step goes, and its new one may be prepared at once."""
+        if self.preparer is not None:
             self.preparer.discard(step_key(execution_id))
         self.broker.publish(execution_id, "execution", {"execution_id": execution_id})
         if self.viewer is not None:
             self.viewer.execution_changed(execution_id)
+        prepare_likely_next_step(self, execution_id)
 
     def candidate_changed(self, execution_id: int, candidate_id: int) -> None:
         with self.session_factory() as session:
@@ -599,7 +601,6 @@ def commit(session: Session, ctx: LabelingContext, execution_id: int, body: Any,
     if not final:
         _auto_simulate(session, ctx, execution, next_step, lib, info)
     ctx.changed(execution.id)
-    prepare_likely_next_step(ctx, execution.id)  # its candidates may all be simulated already
     if reached:
         try:
             on_execution_completed(ctx.session_factory, task=execution.task,

@@ -20,7 +20,6 @@ from core.mdp import Transition
 from core.sim.state import RopeState
 from db.models import Candidate, Step
 from db.session import create_db_engine, create_session_factory
-from server.labeling.prepared import step_key
 from server.labeling.simulator import SimulationService
 from server.labeling.tasks import task_info
 from tests.server.conftest import ClientFactory, labeling_settings, wait_for_candidates
@@ -127,7 +126,6 @@ def test_committing_the_likely_candidate_finds_the_next_step_simulated(
     assert committed.status_code == 200, committed.text
     step1 = client.get(f"/api/executions/{eid}/current").json()
     assert step1["step"] == 1 and [c["status"] for c in step1["candidates"][:2]] == ["done", "done"]
-    assert step_key(eid) not in {("step", s["execution_id"]) for s in preparer.summaries("step")}  # taken
 
     library = read_library(tiny_library)
     mdp = task_info("overhand").mdp
