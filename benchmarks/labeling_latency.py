@@ -3,7 +3,8 @@
     python benchmarks/labeling_latency.py LIBRARY.h5 [--count 10] [--workers 2] [--mode perturbed]
 
 Runs the real app (TestClient, temporary SQLite file, the simulation pool of ``--workers``
-processes, started cold) and prints the wall times measured through the API.
+processes, started cold) and prints the wall times measured through the API. Its starts name a
+seed, so none is prepared ahead (``server.labeling.prepared``): every candidate is simulated on demand.
 """
 
 from __future__ import annotations
