@@ -548,6 +548,7 @@ def render_report(tasks: list[str], table1: dict[str, dict[str, Any]], table2: d
             cells.append(_cell(table1.get(t, {}).get(row)))
             cells.append(f"{PAPER[t][row]}%")
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    lines += _paired_lines(tasks, table1, names)
     lines += ["", "## Table II (reactive, bias + cost; mean over 3 random subsets)", "",
               "| # training executions | " + " | ".join(f"{t} (ours) | {t} (paper)" for t in tasks) + " |",
               "|---|" + "---|---|" * len(tasks)]
@@ -576,6 +577,29 @@ def render_report(tasks: list[str], table1: dict[str, dict[str, Any]], table2: d
     if notes:
         lines += ["", "## Notes", "", *[f"- {n}" for n in notes]]
     return "\n".join(lines) + "\n"
+
+
+PAIRS = (("reactive", "nn"), ("reactive_ee", "nn"), ("lookahead_w2_d5", "reactive"), ("lookahead_w3_d3", "reactive"))
+
+
+def _paired_lines(tasks: list[str], table1: dict[str, dict[str, Any]], names: dict[str, str]) -> list[str]:
+    """Each claim of the paper as a paired comparison on the same start states (exact McNemar)."""
+    from core.stats import PairedComparison
+
+    rows = []
+    for t in tasks:
+        for b, a in PAIRS:
+            if b in table1.get(t, {}) and a in table1[t]:
+                paired = PairedComparison.from_outcomes([e["success"] for e in table1[t][a]["episodes"]],
+                                                        [e["success"] for e in table1[t][b]["episodes"]])
+                rows.append(f"| {t} | {names[b]} vs {names[a].lower()} | {paired.b_only} | {paired.a_only} "
+                            f"| {paired.p_value:.2g} |")
+    if not rows:
+        return []
+    return ["", "## Paired comparisons (the same start states)", "",
+            "States only the first policy solved, only the second solved, and the exact two-sided McNemar "
+            "p-value of that split.", "",
+            "| task | comparison | only first | only second | p |", "|---|---|---|---|---|", *rows]
 
 
 def _plots(out_dir: Path, tasks: list[str], table1: dict[str, dict[str, Any]],

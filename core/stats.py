@@ -103,3 +103,30 @@ class SuccessSummary:
             f"{100 * self.rate:.1f}% [{100 * low:.1f}%, {100 * high:.1f}%] "
             f"({self.successes}/{self.n}, {100 * self.confidence:g}% Wilson)"
         )
+
+
+@dataclass(frozen=True)
+class PairedComparison:
+    """Policy B against policy A on the same start states: ``b_only`` states only B solved,
+    ``a_only`` states only A solved. ``p_value`` is the exact two-sided McNemar (sign) test on the
+    discordant states: the chance of a split at least this uneven if both policies were equally good.
+    On the same states this is far more sensitive than comparing the two Wilson intervals."""
+
+    b_only: int
+    a_only: int
+
+    @classmethod
+    def from_outcomes(cls, a: Iterable[bool], b: Iterable[bool]) -> PairedComparison:
+        a_list, b_list = [bool(x) for x in a], [bool(x) for x in b]
+        if len(a_list) != len(b_list):
+            raise ValueError(f"paired outcomes need the same states: {len(a_list)} vs {len(b_list)} episodes")
+        return cls(b_only=sum(y and not x for x, y in zip(a_list, b_list, strict=True)),
+                   a_only=sum(x and not y for x, y in zip(a_list, b_list, strict=True)))
+
+    @property
+    def p_value(self) -> float:
+        n = self.b_only + self.a_only
+        if n == 0:
+            return 1.0
+        tail = sum(math.comb(n, k) for k in range(min(self.b_only, self.a_only) + 1)) / 2**n
+        return min(1.0, 2.0 * tail)

@@ -33,6 +33,7 @@ def test_report_tables_numbers_and_provenance(tmp_path: Path) -> None:
     assert "| Reactive | 75% [30, 95] (n=4) | 82% |" in md
     assert "| Lookahead (width 3, depth 3) | not run | 88% |" in md  # never a number that was not measured
     assert "| 40 | 75.0% (50, 100) | 77.0% |" in md
+    assert "| overhand | Reactive vs nearest neighbour | 2 | 0 | 0.5 |" in md  # 2 of 2 discordant states
     assert "2.00 actions per success" in md and "model `runs/overhand/models/m.json`" in md
     assert "knotlab report --task overhand" in md and "Git revision abc123" in md and "labels `l.h5`" in md
     assert "C=100, D=1 are the paper's values" in md

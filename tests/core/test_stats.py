@@ -63,3 +63,18 @@ def test_success_summary():
     assert str(summary).startswith("82.0% [73.3%, 88.3%]")
     with pytest.raises(ValueError):
         SuccessSummary.from_outcomes([])
+
+
+def test_paired_comparison_counts_discordant_states_and_gives_the_exact_mcnemar_p() -> None:
+    from core.stats import PairedComparison
+
+    a = [True, False, False, True, False, True]
+    b = [True, True, True, False, False, True]
+    paired = PairedComparison.from_outcomes(a, b)
+    assert (paired.b_only, paired.a_only) == (2, 1)
+    assert paired.p_value == 1.0  # 2 vs 1 discordant: 2 * P(X <= 1 | 3, 1/2) = 2 * 4/8, capped
+    assert PairedComparison(10, 1).p_value == pytest.approx(2 * 12 / 2**11)  # 0.0117
+    assert PairedComparison(0, 0).p_value == 1.0
+    assert PairedComparison(5, 0).p_value == pytest.approx(2 / 32)
+    with pytest.raises(ValueError, match="same states"):
+        PairedComparison.from_outcomes([True], [True, False])
