@@ -574,6 +574,8 @@ def commit(session: Session, ctx: LabelingContext, execution_id: int, body: Any,
         assert prepared.state is not None
         next_state, next_cloud, next_candidates = prepared.state, prepared.cloud, prepared.candidates
         _fill_in_prepared(next_candidates, prepared)
+        log.info("execution %s: step %d was prepared (%d of %d candidates simulated)", execution.id,
+                 step.index + 1, len(prepared.finished()), prepared.count)
     else:
         next_state, next_cloud, next_candidates = _prepare_step(candidate.outcome_state, info,
                                                                 None if final else lib)
