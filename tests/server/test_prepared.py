@@ -75,6 +75,10 @@ def _outcomes(db_url: str, execution_id: int, step: int = 0) -> dict[str, np.nda
         return {name: np.asarray(state) for name, state in rows}
 
 
+def _skip(client: TestClient, execution: dict[str, Any]) -> None:
+    assert client.post(f"/api/executions/{execution['id']}/skip", headers=ALICE).status_code == 200
+
+
 def test_a_prepared_start_has_the_outcomes_of_the_same_seed_started_afresh(
     make_client: ClientFactory, tiny_library: Path, db_url: str
 ) -> None:
@@ -83,10 +87,12 @@ def test_a_prepared_start_has_the_outcomes_of_the_same_seed_started_afresh(
     first = client.post("/api/executions", json=RANDOM_START, headers=ALICE).json()
     top = {c["segment"] for c in client.get(f"/api/executions/{first['id']}/current").json()["candidates"][:2]}
     wait_for_candidates(client, first["id"], top)
+    _skip(client, first)  # else its likely next step would be prepared too, before the next start
 
     # Taken at once: its simulations may be finished, running (adopted) or not started (queued anew).
     early = client.post("/api/executions", json=RANDOM_START, headers=ALICE).json()
     wait_for_candidates(client, early["id"], top)
+    _skip(client, early)
     # Taken when ready: every candidate is there when the execution starts.
     prepared = _prepared(client, ready=2)
     assert prepared["candidates_total"] == 2
@@ -94,6 +100,7 @@ def test_a_prepared_start_has_the_outcomes_of_the_same_seed_started_afresh(
     assert ready["seed"] == prepared["seed"]
     current = client.get(f"/api/executions/{ready['id']}/current").json()
     assert [c["status"] for c in current["candidates"][:2]] == ["done", "done"]
+    _skip(client, ready)
 
     for taken in (early, ready):
         fresh = client.post("/api/executions", json={**RANDOM_START, "seed": taken["seed"]}, headers=ALICE).json()
