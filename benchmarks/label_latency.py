@@ -9,7 +9,7 @@ The server is a real uvicorn process (temporary SQLite file), the browser Debian
 Each run starts a new execution from a library start state. The first run is reported separately
 (cold: process pool and registration kernels warming up, nothing prepared). Then each round times
 two starts, each after the server has finished preparing the next random start (as it does while
-an expert labels the current execution):
+an expert labels the current execution) and is idle again; each execution is skipped once measured:
 * on demand: a start with a seed typed in, which is never prepared, so every candidate is simulated
   after pressing "start";
 * prepared: a random start, which takes the prepared one (``server.labeling.prepared_starts``).
@@ -80,15 +80,16 @@ def cpu_seconds(pids: list[int]) -> float:
     return ticks / os.sysconf("SC_CLK_TCK")
 
 
-def wait_until_prepared(url: str, n_candidates: int, timeout_s: float) -> float:
-    """Seconds until the server's prepared random start has all its candidates simulated."""
+def wait_until_prepared(url: str, timeout_s: float) -> float:
+    """Seconds until everything the server prepares ahead is ready (the next random start and the
+    next steps, all candidates simulated): the server is idle again."""
     t0 = time.perf_counter()
     while True:
-        starts = httpx.get(f"{url}/api/executions/prepared-starts", timeout=30).json()
-        if any(s["candidates_ready"] >= n_candidates for s in starts):
+        prepared = httpx.get(f"{url}/api/executions/prepared", timeout=30).json()
+        if prepared and all(p["candidates_ready"] >= p["candidates_total"] for p in prepared):
             return time.perf_counter() - t0
         if time.perf_counter() - t0 > timeout_s:
-            raise TimeoutError(f"no start prepared in {timeout_s} s: {starts}")
+            raise TimeoutError(f"nothing prepared in {timeout_s} s: {prepared}")
         time.sleep(0.2)
 
 
@@ -120,6 +121,8 @@ def measure(page, url: str, n_candidates: int, timeout_s: float, *,
     execution = int(page.locator("#execution-id").text_content())
     current = httpx.get(f"{url}/api/executions/{execution}/current", timeout=30).json()
     sims = [c["sim_seconds"] for c in current["candidates"] if c["sim_seconds"] is not None]
+    # the labeler moves on (else the server would keep preparing this execution's next step)
+    httpx.post(f"{url}/api/executions/{execution}/skip", headers={"X-Knotlab-Labeler": "bench"}, timeout=30)
     return t_first, t_all, statistics.median(sims) if sims else float("nan"), browser_cpu
 
 
@@ -159,9 +162,9 @@ def main() -> int:
                 cold = measure(page, server.url, n_candidates, args.timeout, seed=None)
                 on_demand, prepared, preparing = [], [], []
                 for i in range(args.runs):
-                    preparing.append(wait_until_prepared(server.url, n_candidates, args.timeout))
+                    preparing.append(wait_until_prepared(server.url, args.timeout))
                     on_demand.append(measure(page, server.url, n_candidates, args.timeout, seed=i + 1))
-                    wait_until_prepared(server.url, n_candidates, args.timeout)
+                    wait_until_prepared(server.url, args.timeout)
                     prepared.append(measure(page, server.url, n_candidates, args.timeout, seed=None))
                 browser.close()
         finally:

@@ -74,12 +74,15 @@ class PreparedStep:
 
 
 class Preparer:
-    """At most one prepared step per key; prepares ``count`` candidates each (0: prepares nothing)."""
+    """At most one prepared step per key, and next steps for at most ``max_executions`` executions
+    (the most recently prepared: an execution left open in another tab should not keep workers
+    busy); ``count`` candidates each (0: prepares nothing)."""
 
-    def __init__(self, simulator: SimulationService, *, count: int, max_frames: int) -> None:
+    def __init__(self, simulator: SimulationService, *, count: int, max_frames: int, max_executions: int = 2) -> None:
         self.simulator = simulator
         self.count = count
         self.max_frames = max_frames
+        self.max_executions = max_executions
         self._lock = threading.Lock()
         self._prepared: dict[Key, PreparedStep] = {}
 
@@ -95,6 +98,9 @@ class Preparer:
                 return
             if old is not None:
                 self._drop(old)
+            steps = [p for p in self._prepared.values() if p.key[0] == "step"]
+            if key[0] == "step" and len(steps) >= self.max_executions:
+                self._drop(steps[0])  # the least recently prepared
             prepared = self._prepared[key] = PreparedStep(key, self.count, seed=seed, source=source)
         threading.Thread(target=self._run, args=(prepared, lib, info, make), name=f"prepare-{key[0]}",
                          daemon=True).start()
@@ -115,9 +121,9 @@ class Preparer:
             if prepared is not None:
                 self._drop(prepared)
 
-    def summaries(self, kind: str) -> list[dict[str, Any]]:
+    def summaries(self) -> list[dict[str, Any]]:
         with self._lock:
-            return [p.summary() for p in self._prepared.values() if p.key[0] == kind]
+            return [p.summary() for p in self._prepared.values()]
 
     def _drop(self, prepared: PreparedStep) -> None:  # under self._lock
         del self._prepared[prepared.key]

@@ -28,7 +28,7 @@ from server.schemas.labeling import (
     CommitRequest,
     CurrentStep,
     ExecutionCreate,
-    PreparedStartPublic,
+    PreparedPublic,
     Replay,
     ResampleRequest,
     SimulateRequest,
@@ -100,16 +100,16 @@ def list_executions(
 
 
 @router.get(
-    "/prepared-starts",
-    summary="Starts prepared for the next random execution of each task",
-    description="After a start with a random seed, the server prepares the next one of the same task and "
-    "`initial_state_from` in worker time the candidate simulations leave idle (server setting `prepare_ahead`): "
-    "its initial state and its top `auto_simulate` candidates. The next random start takes it.",
-    response_model=list[PreparedStartPublic],
+    "/prepared",
+    summary="Steps prepared ahead: the next random start of a task, the likely next step of an execution",
+    description="In worker time the candidate simulations leave idle (server setting `prepare_ahead`), the "
+    "server prepares the next random start of each task and `initial_state_from` after a random start, and "
+    "the step after the most likely commit of an execution once its candidates are simulated: the state and "
+    "its top `auto_simulate` candidates. A random start or that commit takes it.",
+    response_model=list[PreparedPublic],
 )
-def list_prepared_starts(labeling: LabelingDep) -> list[PreparedStartPublic]:
-    starts = labeling.preparer.summaries("start") if labeling.preparer is not None else []
-    return [PreparedStartPublic(**s) for s in starts]
+def list_prepared(labeling: LabelingDep) -> list[PreparedPublic]:
+    return [PreparedPublic(**s) for s in (labeling.preparer.summaries() if labeling.preparer is not None else [])]
 
 
 @router.post(
@@ -118,7 +118,7 @@ def list_prepared_starts(labeling: LabelingDep) -> list[PreparedStartPublic]:
     description="Creates an execution of `task` from an initial state (see `initial_state_from`), its step 0 "
     "with the observed cloud and every library segment ranked by cheap registration cost; the top candidates "
     "start simulating at once (server setting `auto_simulate`). A start without `seed` and `start_segment` "
-    "takes the prepared start if its state is ready (see `GET /executions/prepared-starts`).",
+    "takes the prepared start if its state is ready (see `GET /executions/prepared`).",
     status_code=status.HTTP_201_CREATED,
     response_model=ExecutionPublic,
     responses=error_responses(400, 403, 422),

@@ -36,10 +36,12 @@ class ExecutionCreate(_Body):
     )
 
 
-class PreparedStartPublic(BaseModel):
-    task: str
-    initial_state_from: InitialStateFrom
-    seed: int
+class PreparedPublic(BaseModel):
+    kind: Literal["start", "step"]
+    task: str | None = Field(None, description="Of a prepared start.")
+    initial_state_from: InitialStateFrom | None = Field(None, description="Of a prepared start.")
+    seed: int | None = Field(None, description="Of a prepared start: the seed the next random start takes.")
+    execution_id: int | None = Field(None, description="Of a prepared next step.")
     state_ready: bool
     candidates_ready: int = Field(description="Prepared candidates simulated so far.")
     candidates_total: int

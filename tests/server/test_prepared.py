@@ -20,6 +20,7 @@ from core.mdp import Transition
 from core.sim.state import RopeState
 from db.models import Candidate, Step
 from db.session import create_db_engine, create_session_factory
+from server.labeling.prepared import Preparer, start_key, step_key
 from server.labeling.simulator import SimulationService
 from server.labeling.tasks import task_info
 from tests.server.conftest import ClientFactory, labeling_settings, wait_for_candidates
@@ -59,7 +60,7 @@ def test_background_jobs_run_one_at_a_time_and_can_be_cancelled_until_they_start
 def _prepared(client: TestClient, *, ready: int, timeout: float = 120.0) -> dict[str, Any]:
     deadline = time.monotonic() + timeout
     while True:
-        starts = client.get("/api/executions/prepared-starts").json()
+        starts = [p for p in client.get("/api/executions/prepared").json() if p["kind"] == "start"]
         if starts and starts[0]["state_ready"] and starts[0]["candidates_ready"] >= ready:
             return starts[0]
         assert time.monotonic() < deadline, starts
@@ -123,10 +124,10 @@ def test_committing_the_likely_candidate_finds_the_next_step_simulated(
     # Without a model the likely commit is the best-ranked candidate that neither fails nor ties the knot.
     likely = next(c["segment"] for c in current["candidates"] if c["status"] == "done"
                   and c["failure_cause"] is None and not c["reaches_goal"])
-    preparer = client.app.state.labeling.preparer  # type: ignore[attr-defined]
     deadline = time.monotonic() + 120
-    while not any(s["execution_id"] == eid and s["candidates_ready"] == 2 for s in preparer.summaries("step")):
-        assert time.monotonic() < deadline, preparer.summaries("step")
+    while not any(p["execution_id"] == eid and p["candidates_ready"] == 2
+                  for p in client.get("/api/executions/prepared").json()):
+        assert time.monotonic() < deadline, client.get("/api/executions/prepared").json()
         time.sleep(0.1)
 
     committed = client.post(f"/api/executions/{eid}/commit", json={"step": 0, "segment": likely}, headers=ALICE)
@@ -145,3 +146,23 @@ def test_committing_the_likely_candidate_finds_the_next_step_simulated(
         for name, outcome_state in outcomes.items():
             expected = transition(RopeState.from_array(state, link_length=mdp.rope.link_length), library[name])
             np.testing.assert_array_equal(outcome_state, expected.next_state.to_array())
+
+
+def test_next_steps_are_kept_for_the_most_recently_prepared_executions_only(db_url: str) -> None:
+    simulator = SimulationService(create_session_factory(create_db_engine(db_url)), workers=1, max_frames=10)
+    preparer = Preparer(simulator, count=1, max_frames=10, max_executions=2)
+    info = task_info("overhand")
+    for execution_id in (1, 2, 3):  # steps without candidates: nothing to simulate
+        preparer.prepare(step_key(execution_id), None, info, lambda: (np.zeros((70, 13)), np.zeros((0, 3)), []),  # type: ignore[arg-type]
+                         source=f"outcome {execution_id}")
+    preparer.prepare(start_key("overhand", "perturbed", 1), None, info,  # type: ignore[arg-type]
+                     lambda: (np.zeros((70, 13)), np.zeros((0, 3)), []), seed=7)
+    deadline = time.monotonic() + 10
+    while not all(p["state_ready"] for p in preparer.summaries()):
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+    assert sorted(p.get("execution_id") or 0 for p in preparer.summaries()) == [0, 2, 3]
+    assert preparer.take(step_key(3), source="another outcome") is None  # a different commit: not this step
+    assert preparer.take(step_key(3), source="outcome 3") is not None
+    assert preparer.take(start_key("overhand", "perturbed", 1)).seed == 7  # type: ignore[union-attr]
+    assert [p["execution_id"] for p in preparer.summaries()] == [2]
