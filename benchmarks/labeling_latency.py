@@ -70,7 +70,9 @@ def _run(client: Any, args: argparse.Namespace, *, seed: int) -> None:
     sims = [c["sim_seconds"] for c in current["candidates"] if c["sim_seconds"] is not None]
     print(f"{n} candidates simulated: {total:.2f} s (per candidate in a worker: "
           f"{min(sims):.1f}-{max(sims):.1f} s)")
-    print([(c["segment"], c["status"], c["knot_type"], c["failure_cause"]) for c in current["candidates"]])
+    print([(c["segment"], c["knot_type"], c["failure_cause"]) for c in current["candidates"] if c["status"] == "done"])
+    # the labeler moves on: else the server would prepare this execution's likely next step meanwhile
+    client.post(f"/api/executions/{eid}/skip", headers={"X-Knotlab-Labeler": "bench"})
 
 
 if __name__ == "__main__":
