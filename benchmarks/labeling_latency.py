@@ -34,6 +34,8 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--mode", default="perturbed", choices=["perturbed", "library_start"])
     parser.add_argument("--runs", type=int, default=2, help="executions in a row (the first one is cold)")
+    parser.add_argument("--pause", type=float, default=5.0,
+                        help="seconds between executions (a simulation the server started ahead may finish)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         settings = Settings(database_url=f"sqlite:///{tmp}/bench.db", library_paths=((args.task, args.library),),
@@ -44,6 +46,8 @@ def main() -> None:
             print(f"app start: {time.perf_counter() - t_app:.2f} s")
             client.post("/api/labelers", json={"name": "bench"})
             for run in range(args.runs):
+                if run:
+                    time.sleep(args.pause)
                 print(f"-- run {run} ({'cold' if run == 0 else 'warm'})")
                 _run(client, args, seed=run)
 
