@@ -12,7 +12,7 @@ two starts, each after the server has finished preparing the next random start (
 an expert labels the current execution) and is idle again; each execution is skipped once measured:
 * on demand: a start with a seed typed in, which is never prepared, so every candidate is simulated
   after pressing "start";
-* prepared: a random start, which takes the prepared one (``server.labeling.prepared_starts``).
+* prepared: a random start, which takes the prepared one (``server.labeling.prepared``).
 The browser's CPU time in each run is printed too: headless chromium renders the viser view in
 software (SwiftShader) on the cores the simulation workers use, which a labeler's own browser and
 GPU would not.
