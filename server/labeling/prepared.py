@@ -69,8 +69,10 @@ class PreparedStep:
     def summary(self) -> dict[str, Any]:
         kind, *rest = self.key
         where = ({"task": rest[0], "initial_state_from": rest[1]} if kind == "start" else {"execution_id": rest[0]})
+        # a step with fewer candidates than ``count`` (a small library) prepares all it has
+        total = len(self.simulations) if self.state is not None else self.count
         return {"kind": kind, **where, "seed": self.seed, "state_ready": self.state is not None,
-                "candidates_ready": len(self.finished()), "candidates_total": self.count}
+                "candidates_ready": len(self.finished()), "candidates_total": total}
 
 
 class Preparer:
