@@ -108,18 +108,14 @@ def run_label(args: argparse.Namespace) -> int:
     seed = LABEL_SEED if args.seed is None else args.seed
     try:
         params = OracleParams(n_candidates=args.n_candidates, max_simulations=args.max_simulations,
-                              broaden=OracleParams.parse_broaden(args.broaden), search=args.search,
-                              rank_cost=args.rank_cost, stall_cost=args.stall_cost)
+                              broaden=OracleParams.parse_broaden(args.broaden))
     except ValueError as error:
-        raise CliError(f"oracle options: {error}") from None
+        raise CliError(f"--broaden {args.broaden}: {error}") from None
     # how the executions were drawn and searched: what --resume must match
     made_by: dict[str, int | str] = {"oracle_seed": seed, "oracle_n_candidates": params.n_candidates,
                                      "oracle_max_simulations": params.max_simulations}
     if params.broaden:
         made_by["oracle_broaden"] = args.broaden
-    if params.search != "depth_first":
-        made_by |= {"oracle_search": params.search, "oracle_rank_cost": f"{params.rank_cost:g}",
-                    "oracle_stall_cost": f"{params.stall_cost:g}"}
     kept = _resumable(out, task.name, args.n, made_by) if args.resume else LabelSet((), (), task.name)
     done_ids = {r.execution_id for r in kept.runs}
     done_ids |= {f.execution_id for f in kept.failures if f.execution_id is not None}
@@ -180,9 +176,8 @@ def _resumable(path: Path, task: str, n: int, made_by: dict[str, int | str]) -> 
     if not path.exists():
         return LabelSet((), (), task)
     attrs = read_label_attrs(path)
-    default = {"oracle_broaden": "", "oracle_search": "depth_first"}  # what files without these were made with
-    recorded = {**default, **attrs}
-    asked = {**default, **made_by}
+    recorded = {"oracle_broaden": "", **attrs}  # files without it were made without broadening
+    asked = {"oracle_broaden": "", **made_by}
     differ = [f"{k} {recorded[k]} (asked: {v})" for k, v in asked.items() if k in recorded and recorded[k] != v]
     if differ:
         raise CliError(f"{path} was labelled with {', '.join(differ)}: cannot resume into it")
@@ -681,12 +676,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--max-simulations", type=int, default=30)
     p.add_argument("--broaden", metavar="W1,W2", default="",
                    help="narrower search passes first, e.g. 2,4 (iterative broadening; default: one pass)")
-    p.add_argument("--search", choices=["depth_first", "best_first"], default="depth_first",
-                   help="order of the oracle's simulations (core/oracle.py; default depth_first)")
-    p.add_argument("--rank-cost", type=float, default=1.0,
-                   help="best_first: path cost per place below a state's first candidate (default 1)")
-    p.add_argument("--stall-cost", type=float, default=1.0,
-                   help="best_first: path cost of an action that does not advance the phase (default 1)")
     p.set_defaults(func=run_label)
 
     p = subparsers.add_parser("train", help="fit an MMQE Q-function on labels")

@@ -22,15 +22,7 @@ labelled execution. What makes it cheap (a simulation costs seconds, registratio
 
 The search prefers, in this order: a knot in the next action, progress through the library's steps,
 the lowest registration cost; it is a greedy depth-first search, not a proof that the path is the
-shortest.
-
-``search="best_first"`` instead simulates, of all (state, candidate) pairs met so far, the one whose
-path is cheapest: every action costs 1, plus ``rank_cost`` per place it stands below the first
-candidate of its state, plus ``stall_cost`` when its outcome does not advance the phase. A
-depth-first search that finds no knot down its first deep branch spends the whole budget there
-(with 8 candidates below every state); the best-first search tries a state's second candidate
-before the fourth action of its first one, so short paths with a slightly worse choice are found
-first. Labels: each state on the found path with the action taken (and the simulated candidates
+shortest. Labels: each state on the found path with the action taken (and the simulated candidates
 as ``CandidateRecord`` s). Failure states: the start state when no path was found, and states met
 during the search at which every simulated candidate failed (misgrasp, off the table, ...).
 Everything is deterministic for a start state (and therefore for a seed).
@@ -39,12 +31,10 @@ Everything is deterministic for a start state (and therefore for a seed).
 from __future__ import annotations
 
 import concurrent.futures as cf
-import heapq
 import multiprocessing as mp
 import time
 from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
-from typing import Literal, get_args
 
 import numpy as np
 
@@ -56,7 +46,6 @@ from core.mdp import Outcome, Transition, observe
 from core.policies import OutcomeCache
 from core.sim.state import RopeState
 
-SearchKind = Literal["depth_first", "best_first"]
 LABEL_SEED = 3000  # training starts: distinct from the eval (1000) and holdout (2000) seeds
 
 
@@ -66,19 +55,10 @@ class OracleParams:
     max_simulations: int = 30
     step_prior: bool = True
     broaden: tuple[int, ...] = ()  # candidates per state of earlier, narrower passes; () = one pass
-    search: SearchKind = "depth_first"
-    rank_cost: float = 1.0  # best_first: cost of each place below a state's first candidate
-    stall_cost: float = 1.0  # best_first: cost of an outcome that does not advance the phase
 
     def __post_init__(self) -> None:
         if self.n_candidates < 1 or self.max_simulations < 1:
             raise ValueError("n_candidates and max_simulations must be >= 1")
-        if self.search not in get_args(SearchKind):
-            raise ValueError(f"search must be one of {get_args(SearchKind)}, got {self.search!r}")
-        if not (self.rank_cost >= 0 and self.stall_cost >= 0):
-            raise ValueError("rank_cost and stall_cost must be >= 0")
-        if self.search == "best_first" and self.broaden:
-            raise ValueError("broaden applies to the depth_first search only")
         widths = (*self.broaden, self.n_candidates)
         if min(widths) < 1 or any(b >= a for a, b in zip(widths[1:], widths, strict=False)):
             raise ValueError(f"broaden must increase from >= 1 to below n_candidates={self.n_candidates}, "
@@ -111,17 +91,6 @@ class _Search:
     tried: dict[str, list[CandidateRecord]] = field(default_factory=dict)
 
 
-@dataclass(eq=False)
-class _Node:
-    state: RopeState
-    cloud: np.ndarray
-    cost_a: np.ndarray
-    phase: int
-    candidates: list[int]
-    path: list[tuple[int, Outcome]]
-    outcomes: list[Outcome] = field(default_factory=list)
-
-
 class Oracle:
     def __init__(self, library: DemoLibrary, *, config: EpisodeConfig, params: OracleParams | None = None,
                  transition: Transition | None = None, parallel_registration: bool = True) -> None:
@@ -148,16 +117,26 @@ class Oracle:
 
     def _search(self, state: RopeState, cloud: np.ndarray, remaining: int, s: _Search, width: int
                 ) -> list[tuple[int, Outcome]] | None:
+        from core.policies import state_key
+
         cost_a = self.extractor.costs(cloud)
         phase = self.phase(cloud)
         deferred: list[tuple[int, Outcome]] = []
         outcomes: list[Outcome] = []
+        records = s.tried.setdefault(state_key(state), [])
         for a in self.candidates(cloud, width):
             if s.n_sims >= self.params.max_simulations:
                 s.budget_hit = True
                 return None
-            out = self._simulate(state, cloud, a, cost_a, s)
+            before = self.cache.n_simulated
+            out = self.cache.get(state, cloud, a)
+            s.n_sims += self.cache.n_simulated - before
             outcomes.append(out)
+            name = self.library.names[a]
+            if all(r.segment != name for r in records):  # once per state, also over broadening passes
+                rank = int(np.sum(cost_a < cost_a[a]))
+                records.append(CandidateRecord(name, rank, float(cost_a[a]), "done", out.knot, out.n_crossings,
+                                               out.failure or ""))
             if out.reached(self.config.goal):
                 return [(a, out)]
             if out.failure is not None or remaining <= 1:
@@ -181,56 +160,6 @@ class Oracle:
             s.dead_ends.append((state, cloud))
         return None
 
-    def _simulate(self, state: RopeState, cloud: np.ndarray, a: int, cost_a: np.ndarray, s: _Search) -> Outcome:
-        """Simulate (or recall) action ``a`` and record it among the state's candidates once."""
-        from core.policies import state_key
-
-        before = self.cache.n_simulated
-        out = self.cache.get(state, cloud, a)
-        s.n_sims += self.cache.n_simulated - before
-        records = s.tried.setdefault(state_key(state), [])
-        name = self.library.names[a]
-        if all(r.segment != name for r in records):  # once per state, also over broadening passes
-            rank = int(np.sum(cost_a < cost_a[a]))
-            records.append(CandidateRecord(name, rank, float(cost_a[a]), "done", out.knot, out.n_crossings,
-                                           out.failure or ""))
-        return out
-
-    def _best_first(self, start: RopeState, cloud: np.ndarray, s: _Search) -> list[tuple[int, Outcome]] | None:
-        p = self.params
-        nodes: list[_Node] = []
-
-        def add(state: RopeState, cl: np.ndarray, path: list[tuple[int, Outcome]], g: float) -> None:
-            nodes.append(_Node(state, cl, self.extractor.costs(cl), self.phase(cl), self.candidates(cl), path))
-            heapq.heappush(frontier, (g + 1.0, -len(path), len(nodes) - 1, 0))
-
-        # (path cost through the edge, minus the node's depth: deeper first on ties, node, candidate place)
-        frontier: list[tuple[float, int, int, int]] = []
-        add(start, cloud, [], 0.0)
-        while frontier:
-            if s.n_sims >= p.max_simulations:
-                s.budget_hit = True
-                break
-            f, minus_depth, i, k = heapq.heappop(frontier)
-            node = nodes[i]
-            if k + 1 < len(node.candidates):  # the sibling below costs rank_cost more
-                heapq.heappush(frontier, (f + p.rank_cost, minus_depth, i, k + 1))
-            a = node.candidates[k]
-            out = self._simulate(node.state, node.cloud, a, node.cost_a, s)
-            node.outcomes.append(out)
-            path = [*node.path, (a, out)]
-            if out.reached(self.config.goal):
-                return path
-            if out.failure is None and len(path) < self.config.max_actions:
-                stall = p.stall_cost if self.phase(out.next_cloud_n3) <= node.phase else 0.0
-                add(out.next_state, out.next_cloud_n3, path, f + stall)
-        # failure states: where two or more candidates were simulated and every one failed
-        for node in nodes:
-            if len(node.outcomes) >= 2 and all(o.failure is not None for o in node.outcomes) and not any(
-                    d.equals(node.state) for d, _ in s.dead_ends):
-                s.dead_ends.append((node.state, node.cloud))
-        return None
-
     def label(self, start: RopeState, *, execution_id: int = 0, seed: int | None = None) -> OracleResult:
         """Search from ``start`` and return the labelled run (steps along the found path)."""
         from core.policies import state_key
@@ -239,13 +168,10 @@ class Oracle:
         s = _Search()
         cloud = observe(start, self.config.mdp)
         path = None
-        if self.params.search == "best_first":
-            path = self._best_first(start, cloud, s)
-        else:
-            for width in self.params.widths:
-                path = self._search(start, cloud, self.config.max_actions, s, width)
-                if path is not None or s.budget_hit:
-                    break
+        for width in self.params.widths:
+            path = self._search(start, cloud, self.config.max_actions, s, width)
+            if path is not None or s.budget_hit:
+                break
         steps = []
         state, cl = start, cloud
         for a, out in path or []:

@@ -103,10 +103,8 @@ def test_label_resumes_the_same_executions_and_refuses_another_seed(
     assert main([*label, "--n", "2", "--resume", "--seed", "7"]) == 2  # other starts: never mixed in
     assert "cannot resume into it" in capsys.readouterr().err
     assert main([*label, "--n", "2", "--resume", "--append"]) == 2
-    assert main([*label, "--n", "2", "--resume", "--search", "best_first"]) == 2  # another search: not mixed
-    assert "oracle_search depth_first (asked: best_first)" in capsys.readouterr().err
-    assert main([*label, "--n", "2", "--search", "best_first", "--broaden", "1"]) == 2
-    assert "oracle options: broaden applies to the depth_first search only" in capsys.readouterr().err
+    assert main([*label, "--n", "2", "--resume", "--broaden", "1"]) == 2  # another search: not mixed in
+    assert "oracle_broaden  (asked: 1)" in capsys.readouterr().err
     assert read_labels(out).n_steps == both.n_steps  # refusals leave the file as it was
 
 

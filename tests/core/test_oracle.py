@@ -45,25 +45,3 @@ def test_broadening_widths_must_grow_to_n_candidates() -> None:
     for bad in [(4, 2), (8,), (0, 2)]:
         with pytest.raises(ValueError, match="broaden"):
             OracleParams(n_candidates=8, broaden=bad)
-
-
-def test_best_first_search_finds_the_knot_and_records_its_candidates(tiny_library: DemoLibrary) -> None:  # noqa: F811
-    config = EpisodeConfig.for_task("overhand")
-    params = OracleParams(n_candidates=4, max_simulations=6, search="best_first")
-    oracle = Oracle(tiny_library, config=config, params=params)
-    try:
-        result = oracle.label(start_of(tiny_library, 1), execution_id=3, seed=1)
-    finally:
-        oracle.close()
-    assert result.found and [s.action for s in result.run.steps] == ["demo0-seg01", "demo0-seg02"]
-    assert result.n_simulations == 2  # first candidates first; the knot ends the search
-    assert [c.segment for c in result.run.steps[1].candidates] == ["demo0-seg02"]
-
-
-def test_best_first_rejects_broadening_and_negative_costs() -> None:
-    with pytest.raises(ValueError, match="depth_first"):
-        OracleParams(search="best_first", broaden=(2,))
-    with pytest.raises(ValueError, match="rank_cost"):
-        OracleParams(search="best_first", rank_cost=-1.0)
-    with pytest.raises(ValueError, match="search"):
-        OracleParams(search="breadth")  # type: ignore[arg-type]
