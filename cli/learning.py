@@ -119,6 +119,9 @@ def run_label(args: argparse.Namespace) -> int:
     kept = _resumable(out, task.name, args.n, made_by) if args.resume else LabelSet((), (), task.name)
     done_ids = {r.execution_id for r in kept.runs}
     done_ids |= {f.execution_id for f in kept.failures if f.execution_id is not None}
+    if len(done_ids) >= args.n:  # leave the file as it is (not even its creation time changes)
+        print(f"{out}: all {args.n} executions are labelled already; nothing to do")
+        return 0
     bar = _tqdm(args.n, f"oracle {task.name}", "execution")
     bar.update(len(done_ids))
     results: list[Any] = []

@@ -94,6 +94,9 @@ def test_label_resumes_the_same_executions_and_refuses_another_seed(
     first = read_labels(out)
     assert main([*label, "--n", "2", "--resume"]) == 0  # labels execution 1 only
     assert "resumed: 1 executions were already labelled" in capsys.readouterr().out
+    written = out.stat().st_mtime_ns
+    assert main([*label, "--n", "2", "--resume"]) == 0
+    assert "all 2 executions are labelled already" in capsys.readouterr().out and out.stat().st_mtime_ns == written
     both = read_labels(out)
     ids = {r.execution_id for r in both.runs} | {f.execution_id for f in both.failures}
     assert ids == {0, 1}
