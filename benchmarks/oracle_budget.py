@@ -32,7 +32,9 @@ def main() -> None:
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--task", default="figure_eight")
-    ap.add_argument("--n", type=int, default=20, help="executions 0..N-1 of the labelling starts")
+    ap.add_argument("--n", type=int, default=20, help="executions FIRST..FIRST+N-1 of the labelling starts")
+    ap.add_argument("--first", type=int, default=0, help="first execution (e.g. 130: starts no label file has)")
+    ap.add_argument("--guide", help="QModel JSON ordering the candidates by Q (default: registration cost)")
     ap.add_argument("--max-simulations", type=int, default=30)
     ap.add_argument("--n-candidates", type=int, default=8)
     ap.add_argument("--broaden", default="", help="as in knotlab label, e.g. 2,4")
@@ -43,7 +45,8 @@ def main() -> None:
     if budgets[-1] > args.max_simulations or budgets[0] < 1:
         raise SystemExit(f"--budgets must lie in 1..{args.max_simulations} (--max-simulations)")
     params = OracleParams(n_candidates=args.n_candidates, max_simulations=args.max_simulations,
-                          broaden=OracleParams.parse_broaden(args.broaden))
+                          broaden=OracleParams.parse_broaden(args.broaden),
+                          guide=Path(args.guide).read_text() if args.guide else "")
     bar = tqdm(total=args.n, desc=f"oracle {args.task}", unit="execution", dynamic_ncols=True)
 
     def advance(_result: OracleResult) -> None:
@@ -51,16 +54,18 @@ def main() -> None:
 
     t0 = time.perf_counter()
     results = label_many(str(data_path(get_task(args.task).library_file)), EpisodeConfig.for_task(args.task),
-                         n=args.n, params=params, n_workers=args.workers, on_result=advance)
+                         n=args.first + args.n, skip=range(args.first), params=params, n_workers=args.workers,
+                         on_result=advance)
     wall = time.perf_counter() - t0
     bar.close()
     sims_e = [r.n_simulations for r in results]
     found_sims = sorted(r.n_simulations for r in results if r.found)
     per_sim = wall / max(sum(sims_e), 1)
     full = sum(sims_e)
-    print(f"\n{args.task}: executions 0..{args.n - 1}, {args.n_candidates} candidates, broaden "
-          f"'{args.broaden}', {args.workers} workers: {wall:.0f} s, {full} simulations, {per_sim:.2f} s wall "
-          f"per simulation")
+    print(f"\n{args.task}: executions {args.first}..{args.first + args.n - 1}, {args.n_candidates} candidates, "
+          f"broaden '{args.broaden}', guide {args.guide or '-'}, {args.workers} workers: {wall:.0f} s, {full} "
+          f"simulations, {per_sim:.2f} s wall per simulation")
+    print(f"reached the knot: {[r.run.execution_id for r in results if r.found]}")
     print(f"simulations to the knot, per execution that reached it: {found_sims}")
     print(f"{'budget':>6s} {'found':>9s} {'simulations':>11s} {'vs full':>7s} {'130 executions':>15s}")
     for b in budgets:

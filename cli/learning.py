@@ -10,6 +10,7 @@ only numbers it measured (missing cells say "not run").
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import shlex
@@ -108,7 +109,7 @@ def run_label(args: argparse.Namespace) -> int:
     seed = LABEL_SEED if args.seed is None else args.seed
     try:
         params = OracleParams(n_candidates=args.n_candidates, max_simulations=args.max_simulations,
-                              broaden=OracleParams.parse_broaden(args.broaden))
+                              broaden=OracleParams.parse_broaden(args.broaden), guide=_guide_json(args.guide, library))
     except ValueError as error:
         raise CliError(f"--broaden {args.broaden}: {error}") from None
     # how the executions were drawn and searched: what --resume must match
@@ -116,6 +117,8 @@ def run_label(args: argparse.Namespace) -> int:
                                      "oracle_max_simulations": params.max_simulations}
     if params.broaden:
         made_by["oracle_broaden"] = args.broaden
+    if params.guide:
+        made_by["oracle_guide_sha1"] = hashlib.sha1(params.guide.encode()).hexdigest()
     kept = _resumable(out, task.name, args.n, made_by) if args.resume else LabelSet((), (), task.name)
     done_ids = {r.execution_id for r in kept.runs}
     done_ids |= {f.execution_id for f in kept.failures if f.execution_id is not None}
@@ -170,6 +173,23 @@ def run_label(args: argparse.Namespace) -> int:
 CHECKPOINT_SECONDS = 60.0
 
 
+def _guide_json(path: str | None, library: str) -> str:
+    """The text of a ``--guide`` Q-model, checked to be one trained on ``library``."""
+    if not path:
+        return ""
+    from core.demos import read_library
+    from core.mmqe import QModel
+
+    try:
+        text = Path(path).read_text()
+        spec = QModel.from_json(text).provenance.get("features")
+    except (OSError, ValueError, KeyError) as error:
+        raise CliError(f"--guide {path}: not a readable Q-model ({error})") from None
+    if not isinstance(spec, dict) or spec.get("library_names") != list(read_library(library).names):
+        raise CliError(f"--guide {path}: not trained on the library {library} (knotlab train makes one)")
+    return text
+
+
 def _resumable(path: Path, task: str, n: int, made_by: dict[str, int | str]) -> Any:
     """The oracle labels already in ``path``, checked to be executions 0..n-1 made as ``made_by`` says
     (files from before these attributes were written are checked by their runs' seeds alone)."""
@@ -179,9 +199,14 @@ def _resumable(path: Path, task: str, n: int, made_by: dict[str, int | str]) -> 
     if not path.exists():
         return LabelSet((), (), task)
     attrs = read_label_attrs(path)
-    recorded = {"oracle_broaden": "", **attrs}  # files without it were made without broadening
-    asked = {"oracle_broaden": "", **made_by}
-    differ = [f"{k} {recorded[k]} (asked: {v})" for k, v in asked.items() if k in recorded and recorded[k] != v]
+    default = {"oracle_broaden": "", "oracle_guide_sha1": ""}  # what files without these were made with
+    recorded = {**default, **attrs}
+    asked = {**default, **made_by}
+    def show(value: object) -> str:
+        return repr(value) if isinstance(value, str) else str(value)
+
+    differ = [f"{k} {show(recorded[k])} (asked: {show(v)})" for k, v in asked.items()
+              if k in recorded and recorded[k] != v]
     if differ:
         raise CliError(f"{path} was labelled with {', '.join(differ)}: cannot resume into it")
     labels = read_labels(path).for_task(task)
@@ -679,6 +704,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--max-simulations", type=int, default=30)
     p.add_argument("--broaden", metavar="W1,W2", default="",
                    help="narrower search passes first, e.g. 2,4 (iterative broadening; default: one pass)")
+    p.add_argument("--guide", metavar="MODEL",
+                   help="Q-model (knotlab train) whose Q-values order each state's candidates "
+                        "(default: registration cost)")
     p.set_defaults(func=run_label)
 
     p = subparsers.add_parser("train", help="fit an MMQE Q-function on labels")

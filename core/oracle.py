@@ -9,6 +9,8 @@ labelled execution. What makes it cheap (a simulation costs seconds, registratio
 - Candidates at a state: the library in cheap-registration-cost order, with the segments of the
   state's *phase* first, where the phase is the step index of the lowest-cost segment (an expert
   knows which knot-tying step comes next); only the first ``n_candidates`` are ever simulated.
+  With a ``guide`` (a trained Q-model, e.g. from earlier labels) the candidates come in the order of
+  its Q-values instead: an expert with experience of which demonstrations work from where.
 - Simulations are lazy and depth-first: a candidate is simulated only when all earlier ones failed
   to lead to the knot; a child that ties the knot ends the search at once; a child that advances the
   phase is searched immediately, one that does not is searched only after all candidates of this
@@ -39,10 +41,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from core.demos import DemoLibrary, read_library
-from core.evaluate import EpisodeConfig
+from core.evaluate import EpisodeConfig, extractor_for_model
 from core.features import FeatureExtractor
 from core.labels import CandidateRecord, FailureRecord, LabelledRun, LabelledStep
 from core.mdp import Outcome, Transition, observe
+from core.mmqe import QModel
 from core.policies import OutcomeCache
 from core.sim.state import RopeState
 
@@ -55,6 +58,7 @@ class OracleParams:
     max_simulations: int = 30
     step_prior: bool = True
     broaden: tuple[int, ...] = ()  # candidates per state of earlier, narrower passes; () = one pass
+    guide: str = ""  # QModel JSON: order each state's candidates by its Q-values; "" = registration cost
 
     def __post_init__(self) -> None:
         if self.n_candidates < 1 or self.max_simulations < 1:
@@ -99,6 +103,10 @@ class Oracle:
         self.params = params or OracleParams()
         self.transition = transition or Transition(config.mdp)
         self.extractor = FeatureExtractor(library, "bias_cost", parallel=parallel_registration)
+        self._guide: tuple[QModel, FeatureExtractor] | None = None
+        if self.params.guide:
+            model = QModel.from_json(self.params.guide)
+            self._guide = model, extractor_for_model(model, library, parallel=parallel_registration)
         self.cache = OutcomeCache(self.transition, library.segments, size=512)
         self._steps = np.array([s.step for s in library.segments])
 
@@ -110,6 +118,11 @@ class Oracle:
 
     def candidates(self, cloud_n3: np.ndarray, width: int | None = None) -> list[int]:
         cost_a = self.extractor.costs(cloud_n3)
+        if self._guide is not None:  # the model's bias weights already say which step comes next
+            model, extractor = self._guide
+            q_a = model.q_values(extractor.state_features(cloud_n3))
+            order = np.lexsort((np.arange(len(q_a)), -q_a))
+            return [int(a) for a in order[: width or self.params.n_candidates]]
         phase = int(self._steps[int(np.argmin(cost_a))])
         off = (self._steps != phase) if self.params.step_prior else np.zeros(len(cost_a), bool)
         order = np.lexsort((np.arange(len(cost_a)), cost_a, off))

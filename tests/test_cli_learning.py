@@ -107,7 +107,7 @@ def test_label_resumes_the_same_executions_and_refuses_another_seed(
     assert "cannot resume into it" in capsys.readouterr().err
     assert main([*label, "--n", "2", "--resume", "--append"]) == 2
     assert main([*label, "--n", "2", "--resume", "--broaden", "1"]) == 2  # another search: not mixed in
-    assert "oracle_broaden  (asked: 1)" in capsys.readouterr().err
+    assert "oracle_broaden '' (asked: '1')" in capsys.readouterr().err
     assert read_labels(out).n_steps == both.n_steps  # refusals leave the file as it was
 
 
@@ -124,3 +124,21 @@ def test_a_cached_model_fitted_to_other_labels_is_refused(tmp_path: Path) -> Non
     model.write_text(json.dumps({"provenance": {"n_runs": 19, "n_steps": 67, "n_failure_states": 45}}))
     with pytest.raises(CliError, match="fitted to 19 executions, the labels now hold 0"):
         _trained_on(model, LabelSet(()))
+
+
+def test_label_guide_must_be_a_q_model_of_the_library(
+        tiny_library_path: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import numpy as np
+
+    from core.mmqe import MMQEParams, QModel
+
+    label = ["label", "--auto", "--task", "overhand", "--library", str(tiny_library_path), "--n", "1",
+             "--out", str(tmp_path / "labels.h5")]
+    (tmp_path / "junk.json").write_text("{}")
+    assert main([*label, "--guide", str(tmp_path / "junk.json")]) == 2
+    assert "not a readable Q-model" in capsys.readouterr().err
+    other = QModel(np.ones(2), None, MMQEParams(), provenance={"features": {"library_names": ["a", "b"]}})
+    (tmp_path / "other.json").write_text(other.to_json())
+    assert main([*label, "--guide", str(tmp_path / "other.json")]) == 2
+    assert "not trained on the library" in capsys.readouterr().err
+    assert not (tmp_path / "labels.h5").exists()

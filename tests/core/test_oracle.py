@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from core.demos import DemoLibrary
@@ -45,3 +46,26 @@ def test_broadening_widths_must_grow_to_n_candidates() -> None:
     for bad in [(4, 2), (8,), (0, 2)]:
         with pytest.raises(ValueError, match="broaden"):
             OracleParams(n_candidates=8, broaden=bad)
+
+
+def test_a_guide_model_orders_the_candidates_by_its_q_values(tiny_library: DemoLibrary) -> None:  # noqa: F811
+    from core.features import FeatureExtractor
+    from core.mdp import MDPParams, observe
+    from core.mmqe import MMQEParams, QModel
+
+    ex = FeatureExtractor(tiny_library, "bias_cost")
+    weights = np.zeros(ex.n_features)
+    last = tiny_library.names[-1]
+    weights[ex.feature_names.index(f"bias[{last}]")] = 1.0  # the last segment first, then by cost
+    weights[ex.feature_names.index("cost")] = -1e-3
+    guide = QModel(weights, ex.feature_names, MMQEParams(), provenance={"features": ex.spec()}).to_json()
+    config = EpisodeConfig.for_task("overhand")
+    cloud = observe(start_of(tiny_library, 1), MDPParams())
+    plain = Oracle(tiny_library, config=config, params=OracleParams(n_candidates=4))
+    guided = Oracle(tiny_library, config=config, params=OracleParams(n_candidates=4, guide=guide))
+    order = guided.candidates(cloud)
+    assert order[0] == len(tiny_library) - 1 and len(order) == 4
+    cost_a = ex.costs(cloud)
+    rest = [a for a in np.argsort(cost_a, kind="stable") if a != len(tiny_library) - 1][:3]
+    assert order[1:] == [int(a) for a in rest]
+    assert plain.candidates(cloud) != order
