@@ -60,8 +60,8 @@ def main() -> None:
     bar.close()
     sims_e = [r.n_simulations for r in results]
     found_sims = sorted(r.n_simulations for r in results if r.found)
-    per_sim = wall / max(sum(sims_e), 1)
     full = sum(sims_e)
+    per_sim = wall / max(full, 1)
     print(f"\n{args.task}: executions {args.first}..{args.first + args.n - 1}, {args.n_candidates} candidates, "
           f"broaden '{args.broaden}', guide {args.guide or '-'}, {args.workers} workers: {wall:.0f} s, {full} "
           f"simulations, {per_sim:.2f} s wall per simulation")

@@ -202,6 +202,7 @@ def _resumable(path: Path, task: str, n: int, made_by: dict[str, int | str]) -> 
     default = {"oracle_broaden": "", "oracle_guide_sha1": ""}  # what files without these were made with
     recorded = {**default, **attrs}
     asked = {**default, **made_by}
+
     def show(value: object) -> str:
         return repr(value) if isinstance(value, str) else str(value)
 

@@ -106,7 +106,10 @@ class Oracle:
         self._guide: tuple[QModel, FeatureExtractor] | None = None
         if self.params.guide:
             model = QModel.from_json(self.params.guide)
-            self._guide = model, extractor_for_model(model, library, parallel=parallel_registration)
+            guide_extractor = extractor_for_model(model, library, parallel=parallel_registration)
+            if guide_extractor.spec() == self.extractor.spec():  # the same features: register each state once
+                guide_extractor = self.extractor
+            self._guide = model, guide_extractor
         self.cache = OutcomeCache(self.transition, library.segments, size=512)
         self._steps = np.array([s.step for s in library.segments])
 
@@ -117,12 +120,12 @@ class Oracle:
         return int(self._steps[int(np.argmin(self.extractor.costs(cloud_n3)))])
 
     def candidates(self, cloud_n3: np.ndarray, width: int | None = None) -> list[int]:
-        cost_a = self.extractor.costs(cloud_n3)
         if self._guide is not None:  # the model's bias weights already say which step comes next
             model, extractor = self._guide
             q_a = model.q_values(extractor.state_features(cloud_n3))
             order = np.lexsort((np.arange(len(q_a)), -q_a))
             return [int(a) for a in order[: width or self.params.n_candidates]]
+        cost_a = self.extractor.costs(cloud_n3)
         phase = int(self._steps[int(np.argmin(cost_a))])
         off = (self._steps != phase) if self.params.step_prior else np.zeros(len(cost_a), bool)
         order = np.lexsort((np.arange(len(cost_a)), cost_a, off))
