@@ -106,6 +106,9 @@ def run_label(args: argparse.Namespace) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     if args.resume and args.append:
         raise CliError("--resume continues the executions in --out, --append adds new ones: pick one")
+    if args.bootstrap is not None and (args.bootstrap < 1 or args.guide):
+        raise CliError(f"--bootstrap {args.bootstrap}: give a round size >= 1, and no --guide (the rounds train "
+                       "their own guides)")
     seed = LABEL_SEED if args.seed is None else args.seed
     try:
         params = OracleParams(n_candidates=args.n_candidates, max_simulations=args.max_simulations,
@@ -119,6 +122,8 @@ def run_label(args: argparse.Namespace) -> int:
         made_by["oracle_broaden"] = args.broaden
     if params.guide:
         made_by["oracle_guide_sha1"] = hashlib.sha1(params.guide.encode()).hexdigest()
+    if args.bootstrap:
+        made_by["oracle_bootstrap"] = args.bootstrap
     kept = _resumable(out, task.name, args.n, made_by) if args.resume else LabelSet((), (), task.name)
     done_ids = {r.execution_id for r in kept.runs}
     done_ids |= {f.execution_id for f in kept.failures if f.execution_id is not None}
@@ -149,10 +154,21 @@ def run_label(args: argparse.Namespace) -> int:
             write_labels(labelled(), out, attrs=made_by)  # an interrupted run resumes from here (--resume)
             last_write = time.perf_counter()
 
+    def next_round(index: int, ids: range, guided: bool) -> None:
+        guide = "guided by a bias_cost model of the earlier rounds" if guided else "unguided"
+        bar.write(f"round {index}: executions {ids.start}-{ids.stop - 1}, {guide}")
+
     t0 = time.perf_counter()
+    config = EpisodeConfig.for_task(task.name)
     try:
-        label_many(library, EpisodeConfig.for_task(task.name), n=args.n, seed=seed, params=params,
-                   n_workers=_workers(args), skip=done_ids, on_result=done)
+        if args.bootstrap:
+            from core.oracle_bootstrap import label_bootstrapped
+
+            label_bootstrapped(library, config, n=args.n, every=args.bootstrap, seed=seed, params=params, kept=kept,
+                               n_workers=_workers(args), on_round=next_round, on_result=done)
+        else:
+            label_many(library, config, n=args.n, seed=seed, params=params, n_workers=_workers(args),
+                       skip=done_ids, on_result=done)
     finally:
         bar.close()
     wall = time.perf_counter() - t0
@@ -199,7 +215,8 @@ def _resumable(path: Path, task: str, n: int, made_by: dict[str, int | str]) -> 
     if not path.exists():
         return LabelSet((), (), task)
     attrs = read_label_attrs(path)
-    default = {"oracle_broaden": "", "oracle_guide_sha1": ""}  # what files without these were made with
+    # what files without these attributes were made with
+    default = {"oracle_broaden": "", "oracle_guide_sha1": "", "oracle_bootstrap": 0}
     recorded = {**default, **attrs}
     asked = {**default, **made_by}
 
@@ -708,6 +725,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--guide", metavar="MODEL",
                    help="Q-model (knotlab train) whose Q-values order each state's candidates "
                         "(default: registration cost)")
+    p.add_argument("--bootstrap", type=int, metavar="K",
+                   help="label in rounds of K executions, each guided by a bias_cost model trained on the "
+                        "rounds before (core/oracle_bootstrap.py)")
     p.set_defaults(func=run_label)
 
     p = subparsers.add_parser("train", help="fit an MMQE Q-function on labels")

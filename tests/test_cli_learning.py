@@ -108,6 +108,10 @@ def test_label_resumes_the_same_executions_and_refuses_another_seed(
     assert main([*label, "--n", "2", "--resume", "--append"]) == 2
     assert main([*label, "--n", "2", "--resume", "--broaden", "1"]) == 2  # another search: not mixed in
     assert "oracle_broaden '' (asked: '1')" in capsys.readouterr().err
+    assert main([*label, "--n", "2", "--resume", "--bootstrap", "1"]) == 2  # rounds of guided search: another one
+    assert "oracle_bootstrap 0 (asked: 1)" in capsys.readouterr().err
+    assert main([*label, "--n", "2", "--resume", "--bootstrap", "0"]) == 2
+    assert "--bootstrap 0: give a round size >= 1" in capsys.readouterr().err
     assert read_labels(out).n_steps == both.n_steps  # refusals leave the file as it was
 
 
