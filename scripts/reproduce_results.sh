@@ -20,9 +20,10 @@ TUNE_N=${TUNE_N:-50}
 TABLE2=${TABLE2:-1}
 TUNE=${TUNE:-1}  # 0: the paper's C and D (the report says so)
 # Oracle options (recorded in the labels file; --resume checks them). The figure-eight oracle
-# broadens its search (its wrap step fails often; see core/oracle.py) and labels in rounds of 30,
-# each guided by a model of the rounds before (core/oracle_bootstrap.py); ORACLE_ARGS overrides both.
-oracle_args() { case "$1" in figure_eight) echo "--broaden 2,4 --bootstrap 30" ;; *) echo "" ;; esac; }
+# broadens its search (its wrap step fails often; see core/oracle.py); ORACLE_ARGS overrides both.
+# (--bootstrap 30 --max-simulations 20 labels the figure-eight in about an hour instead of 90 min,
+# but trains a weaker reactive policy: docs/results/README.md.)
+oracle_args() { case "$1" in figure_eight) echo "--broaden 2,4" ;; *) echo "" ;; esac; }
 
 table2=()
 [ "$TABLE2" = 1 ] || table2=(--no-table2)
@@ -32,8 +33,10 @@ for task in $TASKS; do
     mkdir -p "runs/$task/eval"
     if [ ! -f "runs/$task/labels.h5" ] && [ -f "docs/results/$task/labels.h5" ]; then
         cp "docs/results/$task/labels.h5" "runs/$task/labels.h5"
-        cp docs/results/"$task"/episodes/*_eval*.json "runs/$task/eval/"
-        cp docs/results/"$task"/episodes/tune_*.json "runs/$task/" 2>/dev/null || true
+        for f in docs/results/"$task"/episodes/*.json; do
+            [ -e "$f" ] || continue
+            case "$f" in */tune_*) cp "$f" "runs/$task/" ;; *) cp "$f" "runs/$task/eval/" ;; esac
+        done
     fi
     # shellcheck disable=SC2046,SC2086
     $KNOTLAB label --auto --task "$task" --n "$N_LABELS" --resume ${ORACLE_ARGS-$(oracle_args "$task")}
