@@ -114,7 +114,7 @@ def run_label(args: argparse.Namespace) -> int:
         params = OracleParams(n_candidates=args.n_candidates, max_simulations=args.max_simulations,
                               broaden=OracleParams.parse_broaden(args.broaden), guide=_guide_json(args.guide, library))
     except ValueError as error:
-        raise CliError(f"--broaden {args.broaden}: {error}") from None
+        raise CliError(f"oracle options: {error}") from None  # names --broaden, --n-candidates or --max-simulations
     # how the executions were drawn and searched: what --resume must match
     made_by: dict[str, int | str] = {"oracle_seed": seed, "oracle_n_candidates": params.n_candidates,
                                      "oracle_max_simulations": params.max_simulations}

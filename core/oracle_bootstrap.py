@@ -61,8 +61,7 @@ def label_bootstrapped(library_path: str, config: EpisodeConfig, *, n: int, ever
                                                  if f.execution_id is not None}
     results: list[OracleResult] = []
     for index, ids in enumerate(rounds(n, every)):
-        todo = [i for i in ids if i not in done]
-        if not todo:
+        if all(i in done for i in ids):
             continue
         so_far = LabelSet(
             (*kept.runs, *(r.run for r in results if r.found)),
