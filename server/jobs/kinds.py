@@ -179,13 +179,17 @@ class AutoLabelParams(BaseModel):
     broaden: str = Field("", pattern=r"^(\d{1,3}(,\d{1,3}){0,3})?$",
                          description="Narrower search passes first, e.g. 2,4 candidates per state (iterative "
                          "broadening; helps the figure-eight); empty: one pass.")
+    guide_model_id: int | None = Field(
+        None, ge=1, description="Order each state's candidates by this trained model's Q-values (a model of "
+        "the task and library being labelled; what the oracle learnt from earlier labels); default: registration "
+        "cost.")
     workers: int | None = Field(None, ge=1, le=64, description="Labelling processes (default: all cores).")
 
-    def oracle_params(self) -> Any:
+    def oracle_params(self, guide: str = "") -> Any:
         from core.oracle import OracleParams
 
         return OracleParams(n_candidates=self.n_candidates, max_simulations=self.max_simulations,
-                            broaden=OracleParams.parse_broaden(self.broaden))
+                            broaden=OracleParams.parse_broaden(self.broaden), guide=guide)
 
     @model_validator(mode="after")
     def _valid_search(self) -> AutoLabelParams:
@@ -508,6 +512,15 @@ def train(params: dict[str, Any], progress: ProgressReporter) -> dict[str, Any]:
 # evaluate
 
 
+def _qmodel_json(row: TrainedModel) -> str:
+    from core.mmqe import QModel
+
+    qmodel = row.parameters.get("qmodel") if isinstance(row.parameters, dict) else None
+    if qmodel is None:
+        raise JobError(f"model {row.id} stores no QModel (parameters['qmodel']); retrain it")
+    return QModel.from_dict(qmodel).to_json()
+
+
 def _model_row(session: Session, p: EvaluateParams) -> TrainedModel | None:
     if p.policy == "nn" and p.model_id is None and p.model_from_job_id is None:
         return None
@@ -551,18 +564,12 @@ def evaluate(params: dict[str, Any], progress: ProgressReporter) -> dict[str, An
     """Runs a policy from benchmark initial states and stores the evaluation run."""
     from core.evaluate import EpisodeConfig, PolicySpec
     from core.evaluate import evaluate as run_evaluation
-    from core.mmqe import QModel
 
     p = EvaluateParams.model_validate(params)
     with progress.session_factory() as session:
         model = _model_row(session, p)
         model_id = model.id if model is not None else None
-        model_json = None
-        if model is not None:
-            qmodel = model.parameters.get("qmodel") if isinstance(model.parameters, dict) else None
-            if qmodel is None:
-                raise JobError(f"model {model.id} stores no QModel (parameters['qmodel']); retrain it")
-            model_json = QModel.from_dict(qmodel).to_json()
+        model_json = _qmodel_json(model) if model is not None else None
         lib = _library_by_id(session, p.task, model.library_id if model is not None else None)
     states, states_name = _states(p, lib.library, progress)
     if not states:
@@ -771,6 +778,22 @@ def _retrain_every_n() -> int:
         return 0
 
 
+def _guide_json(session: Session, model_id: int | None, *, task: str, library: _ResolvedLibrary) -> str:
+    """The QModel JSON of trained model ``model_id`` ("" for None), checked against the labelling's task
+    and library (its features are per library segment)."""
+    if model_id is None:
+        return ""
+    row = session.get(TrainedModel, model_id)
+    if row is None:
+        raise JobError(f"guide model {model_id} not found")
+    if row.task != task:
+        raise JobError(f"guide model {model_id} was trained for {row.task}, not {task}")
+    if row.library_id != library.row_id:
+        raise JobError(f"guide model {model_id} was trained with another library than {library.name}, "
+                       "which this job labels with")
+    return _qmodel_json(row)
+
+
 def auto_label(params: dict[str, Any], progress: ProgressReporter) -> dict[str, Any]:
     """Labels executions with the simulator-search oracle and stores them as oracle labels."""
     from core.evaluate import EpisodeConfig
@@ -778,10 +801,10 @@ def auto_label(params: dict[str, Any], progress: ProgressReporter) -> dict[str, 
 
     p = AutoLabelParams.model_validate(params)
     config = EpisodeConfig.for_task(p.task)
-    oracle_params = p.oracle_params()
     with progress.session_factory() as session:
         lib = resolve_library(session, p.task)
         labeler_id = _oracle_labeler(session).id
+        oracle_params = p.oracle_params(_guide_json(session, p.guide_model_id, task=p.task, library=lib))
     if p.start_segment is not None and p.start_segment not in lib.library.names:
         raise JobError(f"the library {lib.name} has no segment {p.start_segment!r}")
     seeds: Iterable[int | None] = start_seeds(p.seed, p.n) if p.start == "perturbed" else [None] * p.n
@@ -826,8 +849,8 @@ def auto_label(params: dict[str, Any], progress: ProgressReporter) -> dict[str, 
         n_oracle = session.scalar(select(func.count()).select_from(Execution).where(
             Execution.task == p.task, Execution.source == ExecutionSource.ORACLE,
             Execution.status == ExecutionStatus.COMPLETE)) or 0
-    return {"n": p.n, "seed": p.seed, "library": lib.name, "execution_ids": sorted(execution_ids), **counts,
-            "oracle_complete_total": int(n_oracle)}
+    return {"n": p.n, "seed": p.seed, "library": lib.name, "guide_model_id": p.guide_model_id,
+            "execution_ids": sorted(execution_ids), **counts, "oracle_complete_total": int(n_oracle)}
 
 
 register_job_kind("train", train, TrainParams, description="Fit MMQE on the labelled executions of a task.")

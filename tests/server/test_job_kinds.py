@@ -93,6 +93,9 @@ def test_kinds_are_listed_and_bad_params_are_refused(make_client: ClientFactory)
     assert failed["status"] == "failed", failed
     assert failed["message"] == "failed: JobError: no complete overhand executions to train on: label some first"
     assert wait_for_job(client, evaluate.json()["id"], FINISHED)["status"] == "cancelled"
+    unguided = wait_for_job(client, _submit(client, "auto_label", task="overhand", n=1, guide_model_id=99)["id"],
+                            FINISHED, timeout=60)
+    assert unguided["message"] == "failed: JobError: guide model 99 not found", unguided
 
 
 def test_start_seeds_avoid_the_benchmark_sets() -> None:
@@ -105,7 +108,7 @@ def test_start_seeds_avoid_the_benchmark_sets() -> None:
     assert set(start_seeds(3001, 50)).isdisjoint(seeds)
 
 
-@pytest.mark.slow  # ~2 min: builds the library (~40 s), labels, trains, evaluates one episode
+@pytest.mark.slow  # ~2 min: builds the library (~40 s), labels, trains, evaluates one episode, labels guided
 def test_auto_label_then_train_then_evaluate(make_client: ClientFactory, tiny_library_path: Path) -> None:
     client = _app(make_client, tiny_library_path)
     factory = client.app.state.session_factory
@@ -175,6 +178,12 @@ def test_auto_label_then_train_then_evaluate(make_client: ClientFactory, tiny_li
         assert episode.success == (episode.failure_cause is None)
         assert len(result["episode_actions"]["0"]) == episode.n_actions
         assert session.scalar(select(func.count()).select_from(Step)) == 3  # evaluation writes no labels
+    # The oracle guided by that model (candidates in its Q order) labels the same start.
+    guided = _submit(client, "auto_label", task="overhand", n=1, start="library", start_segment=SEGMENTS[1],
+                     n_candidates=4, max_simulations=8, workers=1, guide_model_id=model.id)
+    done = wait_for_job(client, guided["id"], FINISHED, timeout=300)
+    assert done["status"] == "succeeded" and done["result"]["complete"] == 1, (done["message"], done["error"])
+    assert done["result"]["guide_model_id"] == model.id
     print(f"auto_label {label_seconds:.0f} s, train {train_seconds:.0f} s, evaluate {evaluate_seconds:.0f} s")
 
 
