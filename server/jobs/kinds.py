@@ -180,9 +180,8 @@ class AutoLabelParams(BaseModel):
                          description="Narrower search passes first, e.g. 2,4 candidates per state (iterative "
                          "broadening; helps the figure-eight); empty: one pass.")
     guide_model_id: int | None = Field(
-        None, ge=1, description="Order each state's candidates by this trained model's Q-values (a model of "
-        "the task and library being labelled; what the oracle learnt from earlier labels); default: registration "
-        "cost.")
+        None, ge=1, description="Order each state's candidates by the Q-values of this trained model (of the "
+        "task and library being labelled, e.g. trained on earlier labels); default: registration cost.")
     workers: int | None = Field(None, ge=1, le=64, description="Labelling processes (default: all cores).")
 
     def oracle_params(self, guide: str = "") -> Any:
@@ -789,8 +788,8 @@ def _guide_json(session: Session, model_id: int | None, *, task: str, library: _
     if row.task != task:
         raise JobError(f"guide model {model_id} was trained for {row.task}, not {task}")
     if row.library_id != library.row_id:
-        raise JobError(f"guide model {model_id} was trained with another library than {library.name}, "
-                       "which this job labels with")
+        raise JobError(f"guide model {model_id} was trained on another library, not {library.name} "
+                       "(the one this job labels with)")
     return _qmodel_json(row)
 
 

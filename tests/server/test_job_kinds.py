@@ -93,9 +93,9 @@ def test_kinds_are_listed_and_bad_params_are_refused(make_client: ClientFactory)
     assert failed["status"] == "failed", failed
     assert failed["message"] == "failed: JobError: no complete overhand executions to train on: label some first"
     assert wait_for_job(client, evaluate.json()["id"], FINISHED)["status"] == "cancelled"
-    unguided = wait_for_job(client, _submit(client, "auto_label", task="overhand", n=1, guide_model_id=99)["id"],
+    missing_guide = wait_for_job(client, _submit(client, "auto_label", task="overhand", n=1, guide_model_id=99)["id"],
                             FINISHED, timeout=60)
-    assert unguided["message"] == "failed: JobError: guide model 99 not found", unguided
+    assert missing_guide["message"] == "failed: JobError: guide model 99 not found", missing_guide
 
 
 def test_start_seeds_avoid_the_benchmark_sets() -> None:
