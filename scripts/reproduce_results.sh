@@ -21,9 +21,8 @@ TABLE2=${TABLE2:-1}
 TUNE=${TUNE:-1}  # 0: the paper's C and D (the report says so)
 # Oracle options (recorded in the labels file; --resume checks them). The figure-eight oracle
 # broadens its search (its wrap step fails often; see core/oracle.py); ORACLE_ARGS overrides both.
-# (--bootstrap 30 --max-simulations 20 labels the figure-eight in about an hour instead of 90 min, and
-# its labels train as good a policy on the holdout states; the switch comes with its full report:
-# docs/results/README.md.)
+# (--bootstrap 30 --max-simulations 20 labels the figure-eight in about an hour instead of 90 min;
+# whether its labels train as good a policy is not settled: docs/results/README.md.)
 oracle_args() { case "$1" in figure_eight) echo "--broaden 2,4" ;; *) echo "" ;; esac; }
 
 table2=()
