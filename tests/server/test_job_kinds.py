@@ -93,8 +93,8 @@ def test_kinds_are_listed_and_bad_params_are_refused(make_client: ClientFactory)
     assert failed["status"] == "failed", failed
     assert failed["message"] == "failed: JobError: no complete overhand executions to train on: label some first"
     assert wait_for_job(client, evaluate.json()["id"], FINISHED)["status"] == "cancelled"
-    missing_guide = wait_for_job(client, _submit(client, "auto_label", task="overhand", n=1, guide_model_id=99)["id"],
-                            FINISHED, timeout=60)
+    missing = _submit(client, "auto_label", task="overhand", n=1, guide_model_id=99)
+    missing_guide = wait_for_job(client, missing["id"], FINISHED, timeout=60)
     assert missing_guide["message"] == "failed: JobError: guide model 99 not found", missing_guide
 
 
