@@ -106,9 +106,10 @@ def run_label(args: argparse.Namespace) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     if args.resume and args.append:
         raise CliError("--resume continues the executions in --out, --append adds new ones: pick one")
-    if args.bootstrap is not None and (args.bootstrap < 1 or args.guide):
-        raise CliError(f"--bootstrap {args.bootstrap}: give a round size >= 1, and no --guide (the rounds train "
-                       "their own guides)")
+    if args.bootstrap is not None and (args.bootstrap < 0 or (args.bootstrap and args.guide)):
+        raise CliError(f"--bootstrap {args.bootstrap}: give a round size >= 1 (0: no rounds), and no --guide (the "
+                       "rounds train their own guides)")
+    _oracle_defaults(args, task.name)
     seed = LABEL_SEED if args.seed is None else args.seed
     try:
         params = OracleParams(n_candidates=args.n_candidates, max_simulations=args.max_simulations,
@@ -187,6 +188,20 @@ def run_label(args: argparse.Namespace) -> int:
 
 
 CHECKPOINT_SECONDS = 60.0
+
+
+def _oracle_defaults(args: argparse.Namespace, task: str) -> None:
+    """Fill the oracle options not given with the task's (core.oracle.TASK_ORACLE_DEFAULTS); a
+    ``--guide`` of one's own replaces the bootstrap rounds' guides."""
+    from core.oracle import TASK_ORACLE_DEFAULTS
+
+    default = TASK_ORACLE_DEFAULTS[task]
+    if args.max_simulations is None:
+        args.max_simulations = default.max_simulations
+    if args.broaden is None:
+        args.broaden = default.broaden
+    if args.bootstrap is None:
+        args.bootstrap = 0 if args.guide else default.bootstrap
 
 
 def _guide_json(path: str | None, library: str) -> str:
@@ -719,15 +734,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--resume", action="store_true",
                    help="continue the same seed's executions in --out (after an interruption, or to a larger --n)")
     p.add_argument("--n-candidates", type=int, default=8)
-    p.add_argument("--max-simulations", type=int, default=30)
-    p.add_argument("--broaden", metavar="W1,W2", default="",
-                   help="narrower search passes first, e.g. 2,4 (iterative broadening; default: one pass)")
+    p.add_argument("--max-simulations", type=int, help="simulations per execution's search (default: the task's; "
+                   "overhand 30, figure_eight 20)")
+    p.add_argument("--broaden", metavar="W1,W2",
+                   help="narrower search passes first, e.g. 2,4 (iterative broadening; \"\": one pass; default: "
+                        "the task's, figure_eight 2,4)")
     p.add_argument("--guide", metavar="MODEL",
                    help="Q-model (knotlab train) whose Q-values order each state's candidates "
                         "(default: registration cost)")
     p.add_argument("--bootstrap", type=int, metavar="K",
                    help="label in rounds of K executions, each guided by a bias_cost model trained on the "
-                        "rounds before (core/oracle_bootstrap.py)")
+                        "rounds before (core/oracle_bootstrap.py; 0: no rounds; default: the task's, "
+                        "figure_eight 30)")
     p.set_defaults(func=run_label)
 
     p = subparsers.add_parser("train", help="fit an MMQE Q-function on labels")

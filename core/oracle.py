@@ -53,6 +53,25 @@ LABEL_SEED = 3000  # training starts: distinct from the eval (1000) and holdout 
 
 
 @dataclass(frozen=True)
+class OracleDefaults:
+    """How ``knotlab label --auto`` searches a task unless told otherwise. ``broaden``: as
+    ``--broaden`` ("2,4"); ``bootstrap``: rounds of this many executions, each guided by a model of
+    the rounds before (core/oracle_bootstrap.py); 0 = one unguided pass."""
+
+    max_simulations: int = 30
+    broaden: str = ""
+    bootstrap: int = 0
+
+
+# The figure-eight's wrap step fails often: its search broadens and, to label 130 executions in about
+# an hour on 2 cores, learns from its earlier rounds (docs/results/README.md, "Labelling time").
+TASK_ORACLE_DEFAULTS: dict[str, OracleDefaults] = {
+    "overhand": OracleDefaults(),
+    "figure_eight": OracleDefaults(max_simulations=20, broaden="2,4", bootstrap=30),
+}
+
+
+@dataclass(frozen=True)
 class OracleParams:
     n_candidates: int = 8
     max_simulations: int = 30

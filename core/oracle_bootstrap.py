@@ -4,9 +4,9 @@ Executions 0..n-1 are labelled in rounds of ``every``: round 0 with the plain or
 registration-cost order), round r with the oracle guided (``OracleParams.guide``) by a bias + cost
 MMQE model (``GUIDE_TRAINING``) fitted to the labels of executions below ``r * every``. The oracle
 thereby learns, as a human labeller does, which demonstrations work from where, and spends its
-simulations on them first. On the figure-eight (rounds of 30, budget 20) it labels 130 executions
-in 65 min instead of 90, with as many knots; whether they train as good a policy is not settled
-(docs/results/README.md).
+simulations on them first. On the figure-eight (rounds of 30, budget 20; its default) it labels 130
+executions in 65 min instead of 90, with as many knots, and on the holdout states their policies are
+no worse (docs/results/README.md).
 
 Deterministic: the executions of a round depend only on their starts and on the labels of earlier
 rounds, so a resumed run (``kept``) retrains the same guides and labels the same executions.

@@ -19,11 +19,9 @@ N_EVAL=${N_EVAL:-100}      # first N evaluation states; a larger N_EVAL later ru
 TUNE_N=${TUNE_N:-50}
 TABLE2=${TABLE2:-1}
 TUNE=${TUNE:-1}  # 0: the paper's C and D (the report says so)
-# Oracle options (recorded in the labels file; --resume checks them). The figure-eight oracle
-# broadens its search (its wrap step fails often; see core/oracle.py); ORACLE_ARGS overrides both.
-# (--bootstrap 30 --max-simulations 20 labels the figure-eight in about an hour instead of 90 min;
-# whether its labels train as good a policy is not settled: docs/results/README.md.)
-oracle_args() { case "$1" in figure_eight) echo "--broaden 2,4" ;; *) echo "" ;; esac; }
+# Oracle options: each task's defaults (core.oracle.TASK_ORACLE_DEFAULTS), unless ORACLE_ARGS says
+# otherwise; they are recorded in the labels file, and --resume checks them.
+ORACLE_ARGS=${ORACLE_ARGS:-}
 
 table2=()
 [ "$TABLE2" = 1 ] || table2=(--no-table2)
@@ -38,8 +36,8 @@ for task in $TASKS; do
             case "$f" in */tune_*) cp "$f" "runs/$task/" ;; *) cp "$f" "runs/$task/eval/" ;; esac
         done
     fi
-    # shellcheck disable=SC2046,SC2086
-    $KNOTLAB label --auto --task "$task" --n "$N_LABELS" --resume ${ORACLE_ARGS-$(oracle_args "$task")}
+    # shellcheck disable=SC2086
+    $KNOTLAB label --auto --task "$task" --n "$N_LABELS" --resume $ORACLE_ARGS
     [ "$TUNE" = 0 ] || [ -f "runs/$task/tune_reactive_bias_cost.json" ] ||
         $KNOTLAB tune --task "$task" --policy reactive --features bias_cost \
             --C-grid 10,100,1000 --D-grid 1,100 --n "$TUNE_N"

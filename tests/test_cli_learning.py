@@ -110,8 +110,10 @@ def test_label_resumes_the_same_executions_and_refuses_another_seed(
     assert "oracle_broaden '' (asked: '1')" in capsys.readouterr().err
     assert main([*label, "--n", "2", "--resume", "--bootstrap", "1"]) == 2  # rounds of guided search: another one
     assert "oracle_bootstrap 0 (asked: 1)" in capsys.readouterr().err
-    assert main([*label, "--n", "2", "--resume", "--bootstrap", "0"]) == 2
-    assert "--bootstrap 0: give a round size >= 1" in capsys.readouterr().err
+    assert main([*label, "--n", "2", "--resume", "--bootstrap", "-1"]) == 2
+    assert "--bootstrap -1: give a round size >= 1" in capsys.readouterr().err
+    assert main([*label, "--n", "2", "--resume", "--bootstrap", "0"]) == 0  # 0: no rounds, as the file was made
+    assert "all 2 executions are labelled already" in capsys.readouterr().out
     assert read_labels(out).n_steps == both.n_steps  # refusals leave the file as it was
 
 
@@ -146,3 +148,14 @@ def test_label_guide_must_be_a_q_model_of_the_library(
     assert main([*label, "--guide", str(tmp_path / "other.json")]) == 2
     assert "not trained on the library" in capsys.readouterr().err
     assert not (tmp_path / "labels.h5").exists()
+
+
+def test_committed_figure_eight_labels_are_what_the_task_defaults_make(capsys: pytest.CaptureFixture[str]) -> None:
+    """`knotlab label --auto --task figure_eight` searches as the committed labels were made (the
+    bootstrapped oracle): resuming them to their 130 executions has nothing left to do."""
+    labels = Path(__file__).resolve().parents[1] / "docs/results/figure_eight/labels.h5"
+    assert main(["label", "--auto", "--task", "figure_eight", "--n", "130", "--resume", "--out", str(labels)]) == 0
+    assert "all 130 executions are labelled already" in capsys.readouterr().out
+    assert main(["label", "--auto", "--task", "figure_eight", "--n", "130", "--resume", "--out", str(labels),
+                 "--bootstrap", "0"]) == 2
+    assert "oracle_bootstrap 30 (asked: 0)" in capsys.readouterr().err
