@@ -37,6 +37,7 @@ import multiprocessing as mp
 import time
 from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -78,6 +79,7 @@ class OracleParams:
     step_prior: bool = True
     broaden: tuple[int, ...] = ()  # candidates per state of earlier, narrower passes; () = one pass
     guide: str = ""  # QModel JSON: order each state's candidates by its Q-values; "" = registration cost
+    guide_picks: Literal["order", "set"] = "order"  # set: the guide's top candidates, in registration-cost order
 
     def __post_init__(self) -> None:
         if self.n_candidates < 1 or self.max_simulations < 1:
@@ -142,13 +144,20 @@ class Oracle:
         if self._guide is not None:  # the model's bias weights already say which step comes next
             model, extractor = self._guide
             q_a = model.q_values(extractor.state_features(cloud_n3))
-            order = np.lexsort((np.arange(len(q_a)), -q_a))
-            return [int(a) for a in order[: width or self.params.n_candidates]]
+            picked = np.lexsort((np.arange(len(q_a)), -q_a))[: width or self.params.n_candidates]
+            if self.params.guide_picks == "order":
+                return [int(a) for a in picked]
+            rank_a = np.empty(len(q_a), int)
+            rank_a[self._cost_order(cloud_n3)] = np.arange(len(q_a))
+            return [int(a) for a in sorted(picked, key=lambda a: rank_a[a])]
+        return [int(a) for a in self._cost_order(cloud_n3)[: width or self.params.n_candidates]]
+
+    def _cost_order(self, cloud_n3: np.ndarray) -> np.ndarray:
+        """All actions: the phase's segments first (with ``step_prior``), each group by registration cost."""
         cost_a = self.extractor.costs(cloud_n3)
         phase = int(self._steps[int(np.argmin(cost_a))])
         off = (self._steps != phase) if self.params.step_prior else np.zeros(len(cost_a), bool)
-        order = np.lexsort((np.arange(len(cost_a)), cost_a, off))
-        return [int(a) for a in order[: width or self.params.n_candidates]]
+        return np.lexsort((np.arange(len(cost_a)), cost_a, off))
 
     def _search(self, state: RopeState, cloud: np.ndarray, remaining: int, s: _Search, width: int
                 ) -> list[tuple[int, Outcome]] | None:
