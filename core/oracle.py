@@ -10,7 +10,8 @@ labelled execution. What makes it cheap (a simulation costs seconds, registratio
   state's *phase* first, where the phase is the step index of the lowest-cost segment (an expert
   knows which knot-tying step comes next); only the first ``n_candidates`` are ever simulated.
   With a ``guide`` (a trained Q-model, e.g. from earlier labels) the candidates come in the order of
-  its Q-values instead: an expert with experience of which demonstrations work from where.
+  its Q-values instead: an expert with experience of which demonstrations work from where (with
+  ``guide_picks="set"`` the guide only picks which candidates, tried in registration-cost order).
 - Simulations are lazy and depth-first: a candidate is simulated only when all earlier ones failed
   to lead to the knot; a child that ties the knot ends the search at once; a child that advances the
   phase is searched immediately, one that does not is searched only after all candidates of this
