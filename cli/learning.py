@@ -110,10 +110,13 @@ def run_label(args: argparse.Namespace) -> int:
         raise CliError(f"--bootstrap {args.bootstrap}: give a round size >= 1 (0: no rounds), and no --guide (the "
                        "rounds train their own guides)")
     _oracle_defaults(args, task.name)
+    if args.guide_picks != "order" and not (args.guide or args.bootstrap):
+        raise CliError(f"--guide-picks {args.guide_picks}: needs a guide (--guide or --bootstrap)")
     seed = LABEL_SEED if args.seed is None else args.seed
     try:
         params = OracleParams(n_candidates=args.n_candidates, max_simulations=args.max_simulations,
-                              broaden=OracleParams.parse_broaden(args.broaden), guide=_guide_json(args.guide, library))
+                              broaden=OracleParams.parse_broaden(args.broaden), guide=_guide_json(args.guide, library),
+                              guide_picks=args.guide_picks)
     except ValueError as error:
         raise CliError(f"oracle options: {error}") from None  # names --broaden, --n-candidates or --max-simulations
     # how the executions were drawn and searched: what --resume must match
@@ -125,6 +128,8 @@ def run_label(args: argparse.Namespace) -> int:
         made_by["oracle_guide_sha1"] = hashlib.sha1(params.guide.encode()).hexdigest()
     if args.bootstrap:
         made_by["oracle_bootstrap"] = args.bootstrap
+    if args.guide_picks != "order":
+        made_by["oracle_guide_picks"] = args.guide_picks
     kept = _resumable(out, task.name, args.n, made_by) if args.resume else LabelSet((), (), task.name)
     done_ids = {r.execution_id for r in kept.runs}
     done_ids |= {f.execution_id for f in kept.failures if f.execution_id is not None}
@@ -231,7 +236,7 @@ def _resumable(path: Path, task: str, n: int, made_by: dict[str, int | str]) -> 
         return LabelSet((), (), task)
     attrs = read_label_attrs(path)
     # what files without these attributes were made with
-    default = {"oracle_broaden": "", "oracle_guide_sha1": "", "oracle_bootstrap": 0}
+    default = {"oracle_broaden": "", "oracle_guide_sha1": "", "oracle_bootstrap": 0, "oracle_guide_picks": "order"}
     recorded = {**default, **attrs}
     asked = {**default, **made_by}
 
@@ -742,6 +747,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--guide", metavar="MODEL",
                    help="Q-model (knotlab train) whose Q-values order each state's candidates "
                         "(default: registration cost)")
+    p.add_argument("--guide-picks", choices=["order", "set"], default="order",
+                   help="order: a guide's candidates in its Q order; set: the guide picks them, registration cost "
+                        "orders them (with --guide or --bootstrap)")
     p.add_argument("--bootstrap", type=int, metavar="K",
                    help="label in rounds of K executions, each guided by a bias_cost model trained on the "
                         "rounds before (core/oracle_bootstrap.py; 0: no rounds; default: the task's, "

@@ -114,6 +114,10 @@ def test_label_resumes_the_same_executions_and_refuses_another_seed(
     assert "--bootstrap -1: give a round size >= 1" in capsys.readouterr().err
     assert main([*label, "--n", "2", "--resume", "--bootstrap", "0"]) == 0  # 0: no rounds, as the file was made
     assert "all 2 executions are labelled already" in capsys.readouterr().out
+    assert main([*label, "--n", "2", "--resume", "--bootstrap", "1", "--guide-picks", "set"]) == 2
+    assert "oracle_guide_picks 'order' (asked: 'set')" in capsys.readouterr().err
+    assert main([*label, "--n", "2", "--resume", "--guide-picks", "set"]) == 2
+    assert "--guide-picks set: needs a guide" in capsys.readouterr().err
     assert read_labels(out).n_steps == both.n_steps  # refusals leave the file as it was
 
 

@@ -71,5 +71,6 @@ def test_a_guide_model_orders_the_candidates_by_its_q_values(tiny_library: DemoL
     assert plain.candidates(cloud) != order
     # guide_picks="set": the same four candidates, tried in the plain oracle's order
     picked = Oracle(tiny_library, config=config, params=OracleParams(n_candidates=4, guide=guide, guide_picks="set"))
-    plain_all = Oracle(tiny_library, config=config, params=OracleParams(n_candidates=len(tiny_library))).candidates(cloud)
+    every = OracleParams(n_candidates=len(tiny_library))
+    plain_all = Oracle(tiny_library, config=config, params=every).candidates(cloud)
     assert picked.candidates(cloud) == [a for a in plain_all if a in order] != order
