@@ -146,11 +146,10 @@ class Oracle:
             model, extractor = self._guide
             q_a = model.q_values(extractor.state_features(cloud_n3))
             picked = np.lexsort((np.arange(len(q_a)), -q_a))[: width or self.params.n_candidates]
-            if self.params.guide_picks == "order":
-                return [int(a) for a in picked]
-            rank_a = np.empty(len(q_a), int)
-            rank_a[self._cost_order(cloud_n3)] = np.arange(len(q_a))
-            return [int(a) for a in sorted(picked, key=lambda a: rank_a[a])]
+            if self.params.guide_picks == "set":
+                chosen = set(picked.tolist())
+                return [int(a) for a in self._cost_order(cloud_n3) if a in chosen]
+            return [int(a) for a in picked]
         return [int(a) for a in self._cost_order(cloud_n3)[: width or self.params.n_candidates]]
 
     def _cost_order(self, cloud_n3: np.ndarray) -> np.ndarray:
