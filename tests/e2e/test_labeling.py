@@ -138,7 +138,16 @@ def test_undo_and_failure(labeling_server: LiveServer, new_page: PageFactory) ->
     wait_step(page, 0)
     steps = steps_in_db(labeling_server, execution_id)
     assert len(steps) == 1 and steps[0].action is None
+    # The failure mark's answer is held back: its stream event arrives first, and the page must
+    # not show the result (and so invite the next key) while the action is still in flight.
+    held: list[Any] = []
+    page.route("**/failure", lambda route: held.append((route, route.fetch())))
     page.keyboard.press("f")
+    page.wait_for_timeout(1500)  # the stream event and the reload it triggers take ~0.1 s
+    assert len(held) == 1
+    expect(page.locator("#execution-status")).to_have_text("in progress")
+    route, answer = held[0]
+    route.fulfill(response=answer)
     expect(page.locator("#execution-status")).to_have_text("failed")
     expect(page.locator("#knot-banner")).to_contain_text("failed")
     engine = create_db_engine(labeling_server.db_url)

@@ -206,6 +206,9 @@ function setUrl() {
 
 async function reload() {
   if (state.execution === null) return;
+  // An action in flight shows its own answer. A reload now (often for the event that very action
+  // caused) would show its result while the keys are still locked, and the next key would be lost.
+  if (state.busy) { scheduleReload(); return; }
   let raw;
   try {
     raw = await api.current(state.execution);
@@ -339,7 +342,7 @@ function move(delta) {
 // ---------------------------------------------------------------- actions
 
 async function act(what, fn, { confirmText } = {}) {
-  if (state.busy) return;
+  if (state.busy) { say(`${what}: wait, the last action is still being saved`); return undefined; }
   if (confirmText && !confirm(confirmText)) return;
   state.busy = true;
   updateButtons();
