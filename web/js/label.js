@@ -342,7 +342,7 @@ function move(delta) {
 // ---------------------------------------------------------------- actions
 
 async function act(what, fn, { confirmText } = {}) {
-  if (state.busy) { say(`${what}: wait, the last action is still being saved`); return undefined; }
+  if (state.busy) { say(`${what}: wait for the last action to finish`); return undefined; }
   if (confirmText && !confirm(confirmText)) return;
   state.busy = true;
   updateButtons();
