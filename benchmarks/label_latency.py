@@ -36,7 +36,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from core.demos import DemoLibrary, read_library, segment_name, write_library  # noqa: E402
+from core.demos.library import DemoLibrary, read_library, segment_name, write_library  # noqa: E402
 from tests.e2e.conftest import CHROMIUM, CHROMIUM_ARGS, LiveServer, labeling_env  # noqa: E402
 
 

@@ -21,15 +21,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from core.mmqe import (  # noqa: E402
-    FailureState,
-    LabelledExecution,
-    LabelledState,
-    MMQEParams,
-    QModel,
-    constraint_report,
-    solve_mmqe,
-)
+from core.learning.mmqe import FailureState, LabelledExecution, LabelledState, MMQEParams, solve_mmqe
+from core.learning.qmodel import QModel, constraint_report
 
 
 def synthetic_labels(

@@ -25,10 +25,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 def main() -> None:
     from tqdm import tqdm
 
+    from core.benchmark.evaluate import EpisodeConfig
+    from core.benchmark.tasks import get_task
     from core.datasets import data_path
-    from core.evaluate import EpisodeConfig
-    from core.oracle import OracleParams, OracleResult, label_many
-    from core.tasks import get_task
+    from core.learning.oracle import OracleParams, OracleResult, label_many
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--task", default="figure_eight")

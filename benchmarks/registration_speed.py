@@ -22,7 +22,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from core.registration import CHEAP, EXACT, BatchRegistrar, register  # noqa: E402
+from core.registration.registrar import CHEAP, EXACT, BatchRegistrar, register  # noqa: E402
 
 
 def rope_cloud(rng: np.random.Generator, n_points: int, length: float = 1.4) -> np.ndarray:

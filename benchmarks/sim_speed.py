@@ -24,11 +24,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from core.demos.trajectory import GRIPPER_CLOSED, GRIPPER_OPEN, BimanualTrajectory  # noqa: E402
 from core.sim.motions import MotionLimits, MotionPlan, park, pick_and_place, top_down  # noqa: E402
 from core.sim.params import OVERHAND_ROPE, RopeParams, SimParams  # noqa: E402
 from core.sim.result import ExecutionResult  # noqa: E402
 from core.sim.world import RopeWorld  # noqa: E402
-from core.trajectory import GRIPPER_CLOSED, GRIPPER_OPEN, BimanualTrajectory  # noqa: E402
 
 
 def drag_trajectory(nodes: np.ndarray, *, seconds: float) -> BimanualTrajectory:

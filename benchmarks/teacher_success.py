@@ -47,7 +47,7 @@ def main() -> None:
     ap.add_argument("--nominal", action="store_true")
     ap.add_argument("--verbose", action="store_true")
     args = ap.parse_args()
-    from core.stats import wilson_interval
+    from core.benchmark.stats import wilson_interval
 
     jobs = [(args.task, args.seed, s, args.nominal) for s in range(args.n)]
     t0 = time.perf_counter()

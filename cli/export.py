@@ -34,7 +34,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run_library(args: argparse.Namespace) -> int:
     from core.datasets import data_path
-    from core.demos import read_library
+    from core.demos.library import read_library
 
     try:
         source = data_path(f"{args.task}_library.h5") if args.task else args.library

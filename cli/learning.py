@@ -45,7 +45,7 @@ def _tqdm(total: int, desc: str, unit: str) -> Any:
 
 
 def _task(name: str) -> Any:
-    from core.tasks import get_task
+    from core.benchmark.tasks import get_task
 
     try:
         return get_task(name)
@@ -96,9 +96,9 @@ def run_label(args: argparse.Namespace) -> int:
         raise CliError("only automatic labelling is available here (--auto); people label in `knotlab serve`")
     if args.n < 1:
         raise CliError("--n must be >= 1")
-    from core.evaluate import EpisodeConfig
-    from core.labels import LabelSet, merge_label_sets, read_labels, write_labels
-    from core.oracle import LABEL_SEED, OracleParams, label_many
+    from core.benchmark.evaluate import EpisodeConfig
+    from core.learning.labels import LabelSet, merge_label_sets, read_labels, write_labels
+    from core.learning.oracle import LABEL_SEED, OracleParams, label_many
 
     task = _task(args.task)
     library = _library_path(args)
@@ -168,7 +168,7 @@ def run_label(args: argparse.Namespace) -> int:
     config = EpisodeConfig.for_task(task.name)
     try:
         if args.bootstrap:
-            from core.oracle_bootstrap import label_bootstrapped
+            from core.learning.oracle_bootstrap import label_bootstrapped
 
             label_bootstrapped(library, config, n=args.n, every=args.bootstrap, seed=seed, params=params, kept=kept,
                                n_workers=_workers(args), on_round=next_round, on_result=done)
@@ -196,9 +196,9 @@ CHECKPOINT_SECONDS = 60.0
 
 
 def _oracle_defaults(args: argparse.Namespace, task: str) -> None:
-    """Fill the oracle options not given with the task's (core.oracle.TASK_ORACLE_DEFAULTS); a
+    """Fill the oracle options not given with the task's (core.learning.oracle.TASK_ORACLE_DEFAULTS); a
     ``--guide`` of one's own replaces the bootstrap rounds' guides."""
-    from core.oracle import TASK_ORACLE_DEFAULTS
+    from core.learning.oracle import TASK_ORACLE_DEFAULTS
 
     default = TASK_ORACLE_DEFAULTS[task]
     if args.max_simulations is None:
@@ -213,8 +213,8 @@ def _guide_json(path: str | None, library: str) -> str:
     """The text of a ``--guide`` Q-model, checked to be one trained on ``library``."""
     if not path:
         return ""
-    from core.demos import read_library
-    from core.mmqe import QModel
+    from core.demos.library import read_library
+    from core.learning.qmodel import QModel
 
     try:
         text = Path(path).read_text()
@@ -229,8 +229,8 @@ def _guide_json(path: str | None, library: str) -> str:
 def _resumable(path: Path, task: str, n: int, made_by: dict[str, int | str]) -> Any:
     """The oracle labels already in ``path``, checked to be executions 0..n-1 made as ``made_by`` says
     (files from before these attributes were written are checked by their runs' seeds alone)."""
-    from core.labels import LabelSet, read_label_attrs, read_labels
-    from core.tasks import draw_seeds
+    from core.benchmark.tasks import draw_seeds
+    from core.learning.labels import LabelSet, read_label_attrs, read_labels
 
     if not path.exists():
         return LabelSet((), (), task)
@@ -266,9 +266,9 @@ def _resumable(path: Path, task: str, n: int, made_by: dict[str, int | str]) -> 
 
 def _train(task: str, library_path: str, labels_path: Path, feature_set: str, C: float, D: float, out: Path, *,
            subset: list[int] | None = None, quiet: bool = False) -> Path:
-    from core.demos import read_library
-    from core.labels import read_labels
-    from core.training import TrainConfig, train_model
+    from core.demos.library import read_library
+    from core.learning.labels import read_labels
+    from core.learning.training import TrainConfig, train_model
 
     if not labels_path.is_file():
         raise CliError(f"no labels at {labels_path} (run `knotlab label --auto --task {task} --n N` first)")
@@ -313,8 +313,8 @@ def run_train(args: argparse.Namespace) -> int:
     subset = None
     suffix = ""
     if args.subset_size is not None:
-        from core.labels import read_labels
-        from core.training import subsets
+        from core.learning.labels import read_labels
+        from core.learning.training import subsets
 
         n_runs = len(read_labels(_labels_path(args)).for_task(task).runs)
         subset = subsets(n_runs, args.subset_size, n_subsets=args.subset_index + 1, seed=args.subset_seed)[
@@ -332,14 +332,14 @@ def run_train(args: argparse.Namespace) -> int:
 
 def resolve_states(task: str, which: str, n: int | None, library_path: str) -> tuple[list[Any], list[int], str]:
     """States, their indices in the set, and a name: ``eval`` / ``holdout`` (shipped) or ``seed:S``."""
-    from core.tasks import build_state_set, load_states
+    from core.benchmark.tasks import build_state_set, load_states
 
     if which.startswith("seed:"):
         try:
             seed = int(which.split(":", 1)[1])
         except ValueError:
             raise CliError(f"--states seed:S needs an integer seed, got {which!r}") from None
-        from core.demos import read_library
+        from core.demos.library import read_library
 
         count = n or 10
         states = build_state_set(task, seed, count, library=read_library(library_path), name=which, progress=True)
@@ -356,7 +356,7 @@ def resolve_states(task: str, which: str, n: int | None, library_path: str) -> t
 
 def _evaluate(task: str, kind: str, library_path: str, model_path: str | None, states: list[Any],
               indices: list[int], states_name: str, out: Path, *, width: int, depth: int, workers: int) -> Any:
-    from core.evaluate import (
+    from core.benchmark.evaluate import (
         EpisodeConfig,
         LocalProcessExecutor,
         PolicySpec,
@@ -457,9 +457,9 @@ def _tuned(run_dir: Path, row: str, feature_set: str) -> tuple[float, float, boo
 
 
 def run_report(args: argparse.Namespace) -> int:
-    from core.labels import read_labels
-    from core.tasks import EVAL_SEED, git_revision
-    from core.training import subsets
+    from core.benchmark.tasks import EVAL_SEED, git_revision
+    from core.learning.labels import read_labels
+    from core.learning.training import subsets
 
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -559,7 +559,7 @@ def _cached_evaluation(out: Path, states: list[Any], indices: list[int],
     of the same key (row and model) where possible: episodes are deterministic per state, so the
     first ``n`` episodes of a longer run are the episodes of an ``n``-state run, and a shorter run
     needs only its remaining states evaluated. ``evaluate_states(states, indices, "eval", path)``."""
-    from core.evaluate import EvaluationResult, read_result, write_result
+    from core.benchmark.evaluate import EvaluationResult, read_result, write_result
 
     if out.exists():
         return
@@ -656,7 +656,7 @@ PAIRS = (("reactive", "nn"), ("reactive_ee", "nn"), ("lookahead_w2_d5", "reactiv
 
 def _paired_lines(tasks: list[str], table1: dict[str, dict[str, Any]], names: dict[str, str]) -> list[str]:
     """Each claim of the paper as a paired comparison on the same start states (exact McNemar)."""
-    from core.stats import PairedComparison
+    from core.benchmark.stats import PairedComparison
 
     rows = []
     for t in tasks:
@@ -752,7 +752,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "orders them (with --guide or --bootstrap)")
     p.add_argument("--bootstrap", type=int, metavar="K",
                    help="label in rounds of K executions, each guided by a bias_cost model trained on the "
-                        "rounds before (core/oracle_bootstrap.py; 0: no rounds; default: the task's, "
+                        "rounds before (core/learning/oracle_bootstrap.py; 0: no rounds; default: the task's, "
                         "figure_eight 30)")
     p.set_defaults(func=run_label)
 

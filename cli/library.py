@@ -28,7 +28,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _build(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from core.demos import write_library
+    from core.demos.library import write_library
     from core.teacher.library import LIBRARY_SPECS, BuildReport, build_library
 
     if args.workers < 1:
@@ -53,7 +53,7 @@ def _build(args: argparse.Namespace) -> int:
 
 
 def _info(args: argparse.Namespace) -> int:
-    from core.demos import read_library
+    from core.demos.library import read_library
 
     try:
         library = read_library(args.file)

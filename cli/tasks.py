@@ -28,8 +28,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _build(args: argparse.Namespace) -> int:
-    from core.demos import read_library
-    from core.tasks import EVAL_SEED, HOLDOUT_SEED, SET_SIZE, TASKS, build_state_set, write_state_sets
+    from core.benchmark.tasks import EVAL_SEED, HOLDOUT_SEED, SET_SIZE, TASKS, build_state_set, write_state_sets
+    from core.demos.library import read_library
 
     if args.shipped:
         splits = [("eval", EVAL_SEED, SET_SIZE), ("holdout", HOLDOUT_SEED, SET_SIZE)]
@@ -61,7 +61,7 @@ def _build(args: argparse.Namespace) -> int:
 
 
 def _info(args: argparse.Namespace) -> int:
-    from core.tasks import read_state_sets
+    from core.benchmark.tasks import read_state_sets
 
     try:
         sets = read_state_sets(args.file)

@@ -21,8 +21,8 @@ File layout (``FORMAT_VERSION`` 1)::
 Strings are variable-length UTF-8: read them with ``dataset.asstr()[()]``. The file is written
 next to its destination and renamed into place, so a crash never leaves a half-written export.
 
-The format itself lives in ``core.labels`` (one writer for app exports and CLI-made oracle labels);
-this module only turns database rows into ``core.labels`` objects.
+The format itself lives in ``core.learning.labels`` (one writer for app exports and CLI-made oracle labels);
+this module only turns database rows into ``core.learning.labels`` objects.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ from pathlib import Path
 from sqlalchemy import select
 from sqlalchemy.orm import Session, joinedload, selectinload
 
-from core.labels import (
+from core.learning.labels import (
     FORMAT,
     FORMAT_VERSION,
     CandidateRecord,
@@ -45,7 +45,7 @@ from core.labels import (
     LabelSet,
     write_labels,
 )
-from core.labels import step_group_name as step_group_name
+from core.learning.labels import step_group_name as step_group_name
 from db.models import Candidate, Execution, ExecutionStatus, FailureState, Step
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "LabelExportSummary", "export_labels", "label_set_from_db", "step_group_name"]
@@ -90,7 +90,7 @@ def _labelled_steps(session: Session, *, task: str | None, include_incomplete: b
 
 
 def label_set_from_db(session: Session, *, task: str | None = None, include_incomplete: bool = True) -> LabelSet:
-    """Every committed step (of ``task``, or all tasks) and the failure states as ``core.labels`` objects."""
+    """Every committed step (of ``task``, or all tasks) and the failure states as ``core.learning.labels`` objects."""
     steps = _labelled_steps(session, task=task, include_incomplete=include_incomplete)
     failure_query = select(FailureState).options(joinedload(FailureState.labeler)).order_by(FailureState.id)
     if task is not None:

@@ -7,7 +7,7 @@
 #   TASKS=overhand ROWS="nn reactive" TUNE=0 TABLE2=0 ./scripts/reproduce_results.sh
 #
 # Seeds: labelled executions start from perturbed library states drawn with seed 3000
-# (core.oracle.LABEL_SEED), C and D are tuned on the first TUNE_N holdout states (seed 2000), the
+# (core.learning.oracle.LABEL_SEED), C and D are tuned on the first TUNE_N holdout states (seed 2000), the
 # table is measured on the shipped evaluation states (seed 1000), Table II subsets use seed 0.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -19,7 +19,7 @@ N_EVAL=${N_EVAL:-100}      # first N evaluation states; a larger N_EVAL later ru
 TUNE_N=${TUNE_N:-50}
 TABLE2=${TABLE2:-1}
 TUNE=${TUNE:-1}  # 0: the paper's C and D (the report says so)
-# Oracle options: each task's defaults (core.oracle.TASK_ORACLE_DEFAULTS), unless ORACLE_ARGS says
+# Oracle options: each task's defaults (core.learning.oracle.TASK_ORACLE_DEFAULTS), unless ORACLE_ARGS says
 # otherwise; they are recorded in the labels file, and --resume checks them.
 ORACLE_ARGS=${ORACLE_ARGS:-}
 

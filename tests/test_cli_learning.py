@@ -1,5 +1,5 @@
 """`knotlab report`: the Markdown and plots it writes from evaluation results, and its input errors.
-(The evaluations themselves are tested in tests/core/test_evaluate.py; docs/results is the real run.)"""
+(The evaluations themselves are tested in tests/core/benchmark/test_evaluate.py; docs/results is the real run.)"""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 
 from cli.learning import _cached_evaluation, _plots, eval_path, render_report
 from cli.main import main
-from core.evaluate import EpisodeResult, EvaluationResult, read_result, write_result
+from core.benchmark.evaluate import EpisodeResult, EvaluationResult, read_result, write_result
 
 
 def _result(policy: str, wins: list[bool]) -> dict:
@@ -84,8 +84,8 @@ def test_report_without_labels_names_the_command_to_run(tmp_path: Path, capsys: 
 
 def test_label_resumes_the_same_executions_and_refuses_another_seed(
         tiny_library_path: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from core.labels import read_labels
-    from core.tasks import draw_seeds
+    from core.benchmark.tasks import draw_seeds
+    from core.learning.labels import read_labels
 
     out = tmp_path / "labels.h5"
     label = ["label", "--auto", "--task", "overhand", "--library", str(tiny_library_path), "--workers", "1",
@@ -124,7 +124,7 @@ def test_label_resumes_the_same_executions_and_refuses_another_seed(
 def test_a_cached_model_fitted_to_other_labels_is_refused(tmp_path: Path) -> None:
     from cli.learning import _trained_on
     from cli.main import CliError
-    from core.labels import LabelSet
+    from core.learning.labels import LabelSet
 
     model = tmp_path / "models" / "bias_cost_C100_D1.json"
     assert not _trained_on(model, LabelSet(()))
@@ -140,7 +140,8 @@ def test_label_guide_must_be_a_q_model_of_the_library(
         tiny_library_path: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     import numpy as np
 
-    from core.mmqe import MMQEParams, QModel
+    from core.learning.mmqe import MMQEParams
+    from core.learning.qmodel import QModel
 
     label = ["label", "--auto", "--task", "overhand", "--library", str(tiny_library_path), "--n", "1",
              "--out", str(tmp_path / "labels.h5")]

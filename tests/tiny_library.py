@@ -1,4 +1,4 @@
-"""A tiny overhand library for tests: core.sim.scripted's four motions executed from a settled
+"""A tiny overhand library for tests: tests/scripted_overhand.py's four motions executed from a settled
 straight rope, one segment each (``SEGMENTS`` = demo0-seg00..03). Replaying them in order from
 demo0-seg00's start state ties the knot (the overhand appears after seg02, "thread").
 
@@ -9,15 +9,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from core.demos import DemoLibrary, Segment, read_library, stored, write_library
-from core.mdp import MDPParams, observe
-from core.trajectory import GRIPPERS, BimanualTrajectory, GripperTrajectory
+from core.benchmark.mdp import MDPParams, observe
+from core.demos.library import DemoLibrary, Segment, read_library, stored, write_library
+from core.demos.trajectory import GRIPPERS, BimanualTrajectory, GripperTrajectory
 
 SEGMENTS = [f"demo0-seg{i:02d}" for i in range(4)]
 
 def build_tiny_library(path: Path) -> DemoLibrary:
-    from core.sim.scripted import OVERHAND_STEPS
     from core.sim.world import RopeWorld
+    from tests.scripted_overhand import OVERHAND_STEPS
 
     params = MDPParams()
     segments = []

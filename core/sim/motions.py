@@ -22,8 +22,7 @@ from typing import Literal
 
 import numpy as np
 
-from core.sim.geometry import matrix_to_quat, quat_to_matrix, rotation_angle, slerp
-from core.trajectory import (
+from core.demos.trajectory import (
     FRAME_DT,
     GRIPPER_CLOSED,
     GRIPPER_OPEN,
@@ -32,6 +31,7 @@ from core.trajectory import (
     GripperName,
     GripperTrajectory,
 )
+from core.sim.geometry import matrix_to_quat, quat_to_matrix, rotation_angle, slerp
 
 Profile = Literal["linear", "smooth"]
 

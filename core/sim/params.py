@@ -34,7 +34,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-from core.trajectory import FRAME_DT
+from core.demos.trajectory import FRAME_DT
 
 BendModel = Literal["elastic", "plastic"]
 
@@ -135,7 +135,7 @@ class SimParams:
 
 @dataclass(frozen=True)
 class GripperParams:
-    """Grasp geometry in the tool frame (see ``core.trajectory``) and grasp strength.
+    """Grasp geometry in the tool frame (see ``core.demos.trajectory``) and grasp strength.
 
     The region between the fingers is the box ``|x| <= finger_half_width``, ``|y| <= gap / 2`` and
     ``-finger_length <= z <= tip_margin``, where ``gap`` is the opening just before closing (at least

@@ -11,8 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from core.demos.trajectory import GripperName
 from core.sim.state import RopeState
-from core.trajectory import GripperName
 
 
 @dataclass(frozen=True)

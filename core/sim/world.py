@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 import pybullet as p
 
+from core.demos.trajectory import GRIPPER_OPEN, GRIPPER_THRESHOLD, GRIPPERS, BimanualTrajectory
 from core.sim.cloud import DEFAULT_CLOUD, CloudParams, observe_rope
 from core.sim.geometry import (
     capsule_ends,
@@ -56,7 +57,6 @@ from core.sim.params import (
 )
 from core.sim.result import Diagnostics, ExecutionResult, GraspEvent, SlipEvent
 from core.sim.state import RopeState, state_from_nodes, straight_nodes
-from core.trajectory import GRIPPER_OPEN, GRIPPER_THRESHOLD, GRIPPERS, BimanualTrajectory
 
 _EXPLODED_RADIUS = 10.0
 

@@ -12,7 +12,7 @@ per-demonstration variation (grasp points, loop size, heights, pull distance, ..
 demonstrations differ in robustness, which is what the action-selection problem is about.
 
 Steps are numbered from 0 (segment ``demo{K}-seg{NN}`` holds step NN). ``run_script`` executes a
-script step by step in a ``RopeWorld`` exactly as ``core.mdp.Transition`` executes a library segment
+script step by step in a ``RopeWorld`` exactly as ``core.benchmark.mdp.Transition`` executes a library segment
 (trajectory rounded to float32 as it is stored, rebuild, execute, settle), so a recorded outcome is
 what a replay of the stored segment gives.
 
@@ -34,13 +34,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from core.demos import stored
+from core.benchmark.mdp import MDPParams, Outcome, execute_trajectory, observe
+from core.demos.library import stored
+from core.demos.trajectory import GRIPPER_CLOSED, GRIPPER_OPEN, BimanualTrajectory, GripperName, GripperTrajectory
 from core.knots import KnotType, analyze
-from core.mdp import MDPParams, Outcome, execute_trajectory, observe
 from core.sim.motions import MotionLimits, MotionPlan, Waypoint, park, top_down
 from core.sim.params import RopeParams
 from core.sim.state import RopeState
-from core.trajectory import GRIPPER_CLOSED, GRIPPER_OPEN, BimanualTrajectory, GripperName, GripperTrajectory
 
 if TYPE_CHECKING:
     from core.sim.world import RopeWorld
@@ -147,7 +147,7 @@ def as_stored(traj: BimanualTrajectory) -> BimanualTrajectory:
 
 def execute(world: RopeWorld, state: RopeState, traj: BimanualTrajectory, *, params: MDPParams,
             action: str = "teacher") -> Outcome:
-    """Execute ``traj`` from ``state`` like ``core.mdp.Transition`` does after registration.
+    """Execute ``traj`` from ``state`` like ``core.benchmark.mdp.Transition`` does after registration.
     ``traj`` is used as given: round it with ``as_stored``."""
     return execute_trajectory(world, state, traj, params=params, action=action)
 

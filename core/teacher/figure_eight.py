@@ -35,6 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from core.demos.trajectory import GRIPPER_CLOSED, BimanualTrajectory, GripperName
 from core.knots import Crossing, analyze, find_crossings
 from core.sim.motions import MotionLimits, Waypoint, park, top_down
 from core.sim.params import FIGURE_EIGHT_ROPE
@@ -52,7 +53,6 @@ from core.teacher.base import (
     place_z,
     tangent_yaw,
 )
-from core.trajectory import GRIPPER_CLOSED, BimanualTrajectory, GripperName
 
 # The long figure-eight tail is carried at the first recipe's speeds: faster carrying lets the end
 # slip out while threading (the nominal tie from a straight rope fails even at 1.5x); free moves,

@@ -7,7 +7,7 @@
    attempt order, never in completion order, so the library does not depend on the worker count.
 2. *Recoveries* (tasks with ``n_recoveries > 0``): attempt r (generator ``recovery_seed(seed, r)``)
    picks a demonstration segment of a step that may fail, perturbs its start state by the benchmark
-   protocol and transfers the segment onto it with ``core.mdp.Transition`` (exact registration).
+   protocol and transfers the segment onto it with ``core.benchmark.mdp.Transition`` (exact registration).
    If the transfer did not reach the condition the next step needs (``KnotScript.check``) but left
    the rope on the table, the teacher re-plans that step from the failed state and finishes the
    knot; if it ties it, every segment of that continuation becomes ``recovery{K}-seg{NN}`` (NN =
@@ -25,10 +25,10 @@ from typing import Any
 
 import numpy as np
 
-from core.demos import DemoLibrary, Segment, segment_name
-from core.mdp import MDPParams, Transition
+from core.benchmark.mdp import MDPParams, Transition
+from core.benchmark.tasks import git_revision, perturb
+from core.demos.library import DemoLibrary, Segment, segment_name
 from core.sim.state import RopeState
-from core.tasks import git_revision, perturb
 from core.teacher import get_script
 from core.teacher.base import ScriptRun, StepRecord, params_dict, run_script
 from core.teacher.starts import DEFAULT_STARTS, StartParams, start_state
@@ -134,7 +134,7 @@ def _parallel(fn: Callable[[Any], Any], jobs: list[Any], workers: int) -> Iterat
     if workers <= 1:
         yield from map(fn, jobs)
         return
-    from core.worker_guard import exit_with_parent
+    from core.parallel.worker_guard import exit_with_parent
 
     with mp.get_context("spawn").Pool(workers, initializer=exit_with_parent) as pool:
         yield from pool.imap(fn, jobs)

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from core.demos.trajectory import GRIPPER_CLOSED, BimanualTrajectory, GripperName
 from core.knots import analyze, find_crossings
 from core.sim.motions import MotionLimits, Waypoint, park, top_down
 from core.sim.params import OVERHAND_ROPE
@@ -38,7 +39,6 @@ from core.teacher.base import (
     place_z,
     tangent_yaw,
 )
-from core.trajectory import GRIPPER_CLOSED, BimanualTrajectory, GripperName
 
 
 @dataclass(frozen=True)

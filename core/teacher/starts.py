@@ -1,5 +1,5 @@
 """Start states of demonstrations: a straight rope roughly centred on the table and roughly along
-world x, perturbed by the benchmark protocol (``core.tasks.perturb``).
+world x, perturbed by the benchmark protocol (``core.benchmark.tasks.perturb``).
 
 The rotation stays within ``max_angle`` (registration reliably handles small rotations only) and the
 centre within ``max_offset`` of the table's centre. A start state is a pure function of its seed.
@@ -12,9 +12,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from core.benchmark.tasks import PROTOCOL, PerturbParams, perturb, straight_state
 from core.sim.params import RopeParams
 from core.sim.state import RopeState
-from core.tasks import PROTOCOL, PerturbParams, perturb, straight_state
 
 if TYPE_CHECKING:
     from core.sim.world import RopeWorld

@@ -10,7 +10,7 @@ Each runs in its own spawned job process (``server.jobs.runner``), which knows o
 - Work is committed in the job's own transactions: one per auto-labelled execution (a cancelled or
   interrupted job keeps what it labelled), one for a trained model, one for an evaluation run.
 - Cancellation: simulations in this process check it before every simulated action (a subclass of
-  ``core.mdp.Transition``); with a process pool (``workers`` > 1) it is checked every second and the
+  ``core.benchmark.mdp.Transition``); with a process pool (``workers`` > 1) it is checked every second and the
   pool's processes are terminated.
 
 Heavy modules (cvxpy, numba, pybullet) are imported inside the job functions, so the app imports
@@ -59,11 +59,11 @@ from server.jobs.progress import ProgressReporter
 from server.jobs.registry import register_job_kind
 
 if TYPE_CHECKING:
-    from core.demos import DemoLibrary
-    from core.evaluate import EpisodeConfig, EpisodeJob, EpisodeResult, PolicySpec
-    from core.labels import LabelSet
-    from core.mdp import Transition
-    from core.oracle import OracleResult
+    from core.benchmark.evaluate import EpisodeConfig, EpisodeJob, EpisodeResult, PolicySpec
+    from core.benchmark.mdp import Transition
+    from core.demos.library import DemoLibrary
+    from core.learning.labels import LabelSet
+    from core.learning.oracle import OracleResult
 
 log = logging.getLogger(__name__)
 
@@ -77,7 +77,7 @@ class JobError(Exception):
 
 
 def _check_task(task: str) -> str:
-    from core.tasks import TASKS
+    from core.benchmark.tasks import TASKS
 
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; known: {sorted(TASKS)}")
@@ -143,7 +143,7 @@ class EvaluateParams(BaseModel):
 
 
 def _fresh_seed() -> int:
-    from core.tasks import EVAL_SEED, HOLDOUT_SEED
+    from core.benchmark.tasks import EVAL_SEED, HOLDOUT_SEED
 
     while True:
         seed = secrets.randbelow(2**31)
@@ -185,7 +185,7 @@ class AutoLabelParams(BaseModel):
     workers: int | None = Field(None, ge=1, le=64, description="Labelling processes (default: all cores).")
 
     def oracle_params(self, guide: str = "") -> Any:
-        from core.oracle import OracleParams
+        from core.learning.oracle import OracleParams
 
         return OracleParams(n_candidates=self.n_candidates, max_simulations=self.max_simulations,
                             broaden=OracleParams.parse_broaden(self.broaden), guide=guide)
@@ -203,7 +203,7 @@ class AutoLabelParams(BaseModel):
     @field_validator("seed")
     @classmethod
     def _not_a_benchmark_seed(cls, seed: int) -> int:
-        from core.tasks import EVAL_SEED, HOLDOUT_SEED
+        from core.benchmark.tasks import EVAL_SEED, HOLDOUT_SEED
 
         if seed in (EVAL_SEED, HOLDOUT_SEED):
             raise ValueError(f"seeds {EVAL_SEED} and {HOLDOUT_SEED} draw the evaluation and holdout states")
@@ -259,7 +259,7 @@ def _library_row(session: Session, path: Path, task: str, library: DemoLibrary) 
 
 
 def _open_library(session: Session, task: str, path: Path) -> _ResolvedLibrary:
-    from core.demos import read_library
+    from core.demos.library import read_library
 
     path = path.expanduser().resolve()
     if not path.is_file():
@@ -279,8 +279,8 @@ def resolve_library(session: Session, task: str) -> _ResolvedLibrary:
     for row in session.scalars(select(Library).where(Library.task == task).order_by(Library.id.desc())):
         if Path(row.path).is_file():
             return _open_library(session, task, Path(row.path))
+    from core.benchmark.tasks import get_task
     from core.datasets import data_path
-    from core.tasks import get_task
 
     try:
         shipped = data_path(get_task(task).library_file)
@@ -301,8 +301,8 @@ def _library_by_id(session: Session, task: str, row_id: int | None) -> _Resolved
 
 
 def _make_checked_transition(params: Any, check: Callable[[], None]) -> Transition:
-    """A ``core.mdp.Transition`` that calls ``check`` (which raises ``JobCancelled``) before each action."""
-    from core.mdp import Transition
+    """A ``core.benchmark.mdp.Transition`` that calls ``check`` (which raises ``JobCancelled``) before each action."""
+    from core.benchmark.mdp import Transition
 
     class CheckedTransition(Transition):
         def __call__(self, *args: Any, **kwargs: Any) -> Any:
@@ -327,7 +327,7 @@ def _kill_pool(pool: cf.ProcessPoolExecutor) -> None:
 
 
 def _guarded_init(initializer: Callable[..., None], *args: Any) -> None:
-    from core.worker_guard import exit_with_parent  # a killed job worker leaves no orphans computing
+    from core.parallel.worker_guard import exit_with_parent  # a killed job worker leaves no orphans computing
 
     exit_with_parent()
     initializer(*args)
@@ -361,7 +361,7 @@ def _pool_map(
 
 
 class _JobExecutor:
-    """A ``core.evaluate.Executor`` for job processes: episodes in this process (cancellation checked
+    """A ``core.benchmark.evaluate.Executor`` for job processes: episodes in this process (cancellation checked
     before every simulated action) when ``n_workers`` is 1, else in a pool of spawned processes."""
 
     def __init__(self, progress: ProgressReporter, n_workers: int) -> None:
@@ -370,7 +370,7 @@ class _JobExecutor:
 
     def map(self, spec: PolicySpec, config: EpisodeConfig, jobs: Sequence[EpisodeJob], *,
             on_result: Callable[[EpisodeResult], None] | None = None) -> list[EpisodeResult]:
-        from core.evaluate import build_policy, run_episode
+        from core.benchmark.evaluate import build_policy, run_episode
         from core.sim.state import RopeState
 
         results: dict[int, EpisodeResult] = {}
@@ -386,7 +386,7 @@ class _JobExecutor:
             finally:
                 transition.close()
         else:
-            from core.evaluate import PolicySpec, _init_worker, _run_job
+            from core.benchmark.evaluate import PolicySpec, _init_worker, _run_job
 
             # As LocalProcessExecutor: the cores are busy with episodes, registration single-threaded.
             single = PolicySpec(spec.kind, spec.library_path, spec.model_json, spec.width, spec.depth,
@@ -407,7 +407,7 @@ class _JobExecutor:
 
 
 def _provenance() -> dict[str, Any]:
-    from core.tasks import git_revision
+    from core.benchmark.tasks import git_revision
 
     return {"git_revision": git_revision(), "host": socket.gethostname(), "python": platform.python_version(),
             "numpy": np.__version__}
@@ -429,8 +429,8 @@ def _source_of_failures(session: Session, labels: LabelSet) -> dict[int, str]:
 
 def train(params: dict[str, Any], progress: ProgressReporter) -> dict[str, Any]:
     """Fits MMQE on the labelled (complete) executions of a task and stores the model."""
-    from core.labels import LabelSet
-    from core.training import TrainConfig, subsets, train_model
+    from core.learning.labels import LabelSet
+    from core.learning.training import TrainConfig, subsets, train_model
     from db.export import label_set_from_db
 
     p = TrainParams.model_validate(params)
@@ -512,7 +512,7 @@ def train(params: dict[str, Any], progress: ProgressReporter) -> dict[str, Any]:
 
 
 def _qmodel_json(row: TrainedModel) -> str:
-    from core.mmqe import QModel
+    from core.learning.qmodel import QModel
 
     qmodel = row.parameters.get("qmodel") if isinstance(row.parameters, dict) else None
     if qmodel is None:
@@ -546,7 +546,7 @@ def _model_row(session: Session, p: EvaluateParams) -> TrainedModel | None:
 
 
 def _states(p: EvaluateParams, library: DemoLibrary, progress: ProgressReporter) -> tuple[list[Any], str]:
-    from core.tasks import build_state_set, load_states
+    from core.benchmark.tasks import build_state_set, load_states
 
     if p.states.startswith("seed:"):
         progress(0.0, f"drawing {p.n} initial states with seed {p.states[5:]}")
@@ -561,8 +561,8 @@ def _states(p: EvaluateParams, library: DemoLibrary, progress: ProgressReporter)
 
 def evaluate(params: dict[str, Any], progress: ProgressReporter) -> dict[str, Any]:
     """Runs a policy from benchmark initial states and stores the evaluation run."""
-    from core.evaluate import EpisodeConfig, PolicySpec
-    from core.evaluate import evaluate as run_evaluation
+    from core.benchmark.evaluate import EpisodeConfig, PolicySpec
+    from core.benchmark.evaluate import evaluate as run_evaluation
 
     p = EvaluateParams.model_validate(params)
     with progress.session_factory() as session:
@@ -646,8 +646,8 @@ _ORACLE: Any = None  # (Oracle, start states) of this process
 def _init_oracle(library_path: str, config: EpisodeConfig, oracle_params: Any, start_segment: str | None,
                  check: Callable[[], None] | None = None) -> None:
     global _ORACLE
-    from core.demos import read_library
-    from core.oracle import Oracle
+    from core.demos.library import read_library
+    from core.learning.oracle import Oracle
     from core.sim.state import RopeState
 
     library = read_library(library_path)
@@ -667,8 +667,8 @@ def _init_oracle(library_path: str, config: EpisodeConfig, oracle_params: Any, s
 def _label_one(item: tuple[int, int | None]) -> _Labelled:
     """Label execution ``k`` from the start drawn with ``seed`` (None: library start k, in turn; a
     ``start_segment`` is the only library start)."""
-    from core.mdp import observe
-    from core.oracle import start_state
+    from core.benchmark.mdp import observe
+    from core.learning.oracle import start_state
 
     k, seed = item
     oracle, starts = _ORACLE
@@ -696,7 +696,7 @@ def _close_oracle() -> None:
 def start_seeds(seed: int, n: int) -> list[int]:
     """Per-execution start seeds of an auto_label job: 31-bit (they are stored in ``executions.seed``),
     a function of (seed, index) like the benchmark sets' draw seeds, and never one of those."""
-    from core.tasks import EVAL_SEED, HOLDOUT_SEED, SET_SIZE, draw_seeds
+    from core.benchmark.tasks import EVAL_SEED, HOLDOUT_SEED, SET_SIZE, draw_seeds
 
     reserved = set(draw_seeds(EVAL_SEED, SET_SIZE)) | set(draw_seeds(HOLDOUT_SEED, SET_SIZE))
     out: list[int] = []
@@ -795,7 +795,7 @@ def _guide_json(session: Session, model_id: int | None, *, task: str, library: _
 
 def auto_label(params: dict[str, Any], progress: ProgressReporter) -> dict[str, Any]:
     """Labels executions with the simulator-search oracle and stores them as oracle labels."""
-    from core.evaluate import EpisodeConfig
+    from core.benchmark.evaluate import EpisodeConfig
     from server.jobs.retrain import on_execution_completed
 
     p = AutoLabelParams.model_validate(params)

@@ -20,8 +20,8 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
 from core.datasets import DATA_DIR
-from core.demos import DemoLibrary, read_library
-from core.registration import CHEAP, COMPONENT_NAMES, BatchRegistrar
+from core.demos.library import DemoLibrary, read_library
+from core.registration.registrar import CHEAP, COMPONENT_NAMES, BatchRegistrar
 from db.models import Library
 from server.labeling.tasks import known_tasks
 

@@ -15,9 +15,9 @@ import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from core.evaluate import extractor_for_model
-from core.features import FeatureExtractor
-from core.mmqe import QModel
+from core.benchmark.evaluate import extractor_for_model
+from core.learning.features import FeatureExtractor
+from core.learning.qmodel import QModel
 from db.models import TrainedModel
 from server.labeling.libraries import LoadedLibrary
 

@@ -33,8 +33,8 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, defer, joinedload, sessionmaker
 from sqlalchemy.orm.exc import StaleDataError
 
+from core.benchmark.mdp import observe
 from core.knots import analyze
-from core.mdp import observe
 from core.sim.state import RopeState
 from db.base import utcnow
 from db.models import (
@@ -417,7 +417,7 @@ def _initial_state(ctx: LabelingContext, lib: LoadedLibrary, info: TaskInfo, *, 
     if mode == "perturbed":
         if not perturbation_available():
             raise _error(status.HTTP_422_UNPROCESSABLE_CONTENT,
-                         "perturbed initial states need core.tasks.perturb, which this installation lacks; "
+                         "perturbed initial states need core.benchmark.tasks.perturb, which this installation lacks; "
                          "use initial_state_from='library_start'")
         if in_background:  # preparing a start: only in worker time that candidates leave idle
             state = ctx.simulator.run_in_background(sim_worker.perturbed_start, info.mdp, state, seed).result()

@@ -1,7 +1,7 @@
 """What runs inside the candidate-simulation worker processes (spawned: no state from the server).
 
 Index letters: t = kept replay frame, f = recorded frame, k = rope node, g = gripper (0 = l, 1 = r),
-l = rope link. Each process keeps one ``core.mdp.Transition`` per set of MDP parameters (its world
+l = rope link. Each process keeps one ``core.benchmark.mdp.Transition`` per set of MDP parameters (its world
 is rebuilt for every action, so results do not depend on what ran before: same state + segment ->
 same outcome). Everything here is a module-level function of picklable arguments.
 """
@@ -14,10 +14,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from core.demos import Segment
-from core.mdp import MDPParams, Transition
+from core.benchmark.mdp import MDPParams, Transition
+from core.demos.library import Segment
+from core.demos.trajectory import FRAME_DT
 from core.sim.state import RopeState
-from core.trajectory import FRAME_DT
 
 _TRANSITIONS: dict[MDPParams, Transition] = {}
 
@@ -90,7 +90,7 @@ def simulate(job: SimJob) -> SimOutput:
 
 
 def perturbed_start(mdp: MDPParams, state_l13: np.ndarray, seed: int) -> np.ndarray:
-    """The benchmark perturbation (``core.tasks.perturb``) of a library start state, settled."""
+    """The benchmark perturbation (``core.benchmark.tasks.perturb``) of a library start state, settled."""
     from core import tasks  # type: ignore[attr-defined]
 
     world = _transition(mdp)._get_world()

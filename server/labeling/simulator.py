@@ -38,7 +38,7 @@ import numpy as np
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session, sessionmaker
 
-from core.mdp import MDPParams
+from core.benchmark.mdp import MDPParams
 from db.base import utcnow
 from db.models import Candidate, CandidateStatus, Step
 from db.session import execute_update
@@ -135,7 +135,7 @@ class SimulationService:
     # -- lifecycle --------------------------------------------------------------------------------
 
     def _new_pool(self) -> cf.ProcessPoolExecutor:
-        from core.worker_guard import exit_with_parent  # a killed server leaves no simulating orphans
+        from core.parallel.worker_guard import exit_with_parent  # a killed server leaves no simulating orphans
 
         return cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=_SPAWN, initializer=exit_with_parent)
 

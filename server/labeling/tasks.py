@@ -1,7 +1,7 @@
 """What the labeling app needs to know about a task: its goal knot, action limit and rope.
 
-Taken from ``core.tasks.TASKS`` when that module provides it; otherwise from the benchmark protocol
-(DESIGN §8) written down here. ``perturbation_available()`` says whether ``core.tasks.perturb``
+Taken from ``core.benchmark.tasks.TASKS`` when that module provides it; otherwise from the benchmark protocol
+(DESIGN §8) written down here. ``perturbation_available()`` says whether ``core.benchmark.tasks.perturb``
 exists (then new executions start from a perturbed library start state).
 """
 
@@ -12,7 +12,7 @@ import logging
 from dataclasses import dataclass
 from types import ModuleType
 
-from core.mdp import MDPParams
+from core.benchmark.mdp import MDPParams
 from core.sim.params import FIGURE_EIGHT_ROPE, OVERHAND_ROPE, RopeParams
 
 log = logging.getLogger(__name__)
@@ -38,7 +38,7 @@ _FALLBACK = {
 
 def _core_tasks() -> ModuleType | None:
     try:
-        return importlib.import_module("core.tasks")
+        return importlib.import_module("core.benchmark.tasks")
     except ImportError:
         return None
 

@@ -55,7 +55,7 @@ def export_labels_h5(
 @router.get(
     "/libraries/{task}.h5",
     summary="Download a task's demonstration library as HDF5",
-    description="The library file the server labels against (layout: `core/demos.py`).",
+    description="The library file the server labels against (layout: `core/demos/library.py`).",
     response_class=FileResponse,
     responses={200: {"content": {HDF5_MEDIA_TYPE: {}}, "description": "The HDF5 file"}, **error_responses(404)},
 )

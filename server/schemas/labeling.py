@@ -29,7 +29,7 @@ class ExecutionCreate(_Body):
     initial_state_from: InitialStateFrom | None = Field(
         None,
         description="perturbed: a library demo's start state perturbed by the benchmark protocol (default "
-        "when core.tasks provides it); library_start: a library demo's recorded start state, unchanged.",
+        "when core.benchmark.tasks provides it); library_start: a library demo's recorded start state, unchanged.",
     )
     start_segment: str | None = Field(
         None, description="Take the start state of this segment (default: a step-0 segment chosen by the seed)."

@@ -11,7 +11,7 @@ from collections.abc import Callable
 import numpy as np
 from scipy.spatial import cKDTree
 
-from core.tps import TPS
+from core.registration.tps import TPS
 
 Warp = Callable[[np.ndarray], np.ndarray]
 

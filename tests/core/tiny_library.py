@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from core.demos import DemoLibrary, read_library
-from core.mdp import MDPParams
+from core.benchmark.mdp import MDPParams
+from core.demos.library import DemoLibrary, read_library
 from core.sim.state import RopeState
 from tests.tiny_library import build_tiny_library
 

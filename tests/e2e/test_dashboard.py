@@ -17,8 +17,8 @@ from playwright.sync_api import expect
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from core.demos import read_library
-from core.tasks import get_task
+from core.benchmark.tasks import get_task
+from core.demos.library import read_library
 from db.models import Execution, ExecutionSource, ExecutionStatus, Labeler, Library, Step
 from db.session import create_db_engine, create_session_factory
 from server.labeling.libraries import sha256_of

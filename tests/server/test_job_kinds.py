@@ -99,7 +99,7 @@ def test_kinds_are_listed_and_bad_params_are_refused(make_client: ClientFactory)
 
 
 def test_start_seeds_avoid_the_benchmark_sets() -> None:
-    from core.tasks import EVAL_SEED, HOLDOUT_SEED, SET_SIZE, draw_seeds
+    from core.benchmark.tasks import EVAL_SEED, HOLDOUT_SEED, SET_SIZE, draw_seeds
 
     seeds = start_seeds(3000, 50)
     assert len(seeds) == len(set(seeds)) == 50 and all(0 <= s < 2**31 for s in seeds)

@@ -222,9 +222,10 @@ def test_bad_input_concurrent_labelers_and_two_tabs(lab: TestClient, db_url: str
 
 
 def test_candidates_show_the_newest_models_q_values(lab: TestClient, tiny_library: Path) -> None:
-    from core.demos import read_library
-    from core.features import FeatureExtractor
-    from core.mmqe import MMQEParams, QModel
+    from core.demos.library import read_library
+    from core.learning.features import FeatureExtractor
+    from core.learning.mmqe import MMQEParams
+    from core.learning.qmodel import QModel
     from db.models import Library, TrainedModel
 
     eid = lab.post("/api/executions", json=START, headers=ALICE).json()["id"]

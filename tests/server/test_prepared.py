@@ -15,8 +15,8 @@ import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import select
 
-from core.demos import read_library
-from core.mdp import Transition
+from core.benchmark.mdp import Transition
+from core.demos.library import read_library
 from core.sim.state import RopeState
 from db.models import Candidate, Step
 from db.session import create_db_engine, create_session_factory

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from core.demos.trajectory import FRAME_DT, GRIPPER_CLOSED, GRIPPER_OPEN, closing_indices, opening_indices
 from core.sim.motions import (
     MotionLimits,
     MotionPlan,
@@ -14,7 +15,6 @@ from core.sim.motions import (
     top_down,
     top_down_quat,
 )
-from core.trajectory import FRAME_DT, GRIPPER_CLOSED, GRIPPER_OPEN, closing_indices, opening_indices
 
 
 def test_top_down_frame_points_down_and_closes_across_the_yaw_direction() -> None:

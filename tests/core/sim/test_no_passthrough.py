@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
+from core.demos.trajectory import GRIPPER_CLOSED, GRIPPER_OPEN
 from core.knots import find_crossings
 from core.sim.motions import MotionLimits, MotionPlan, top_down
 from core.sim.params import OVERHAND_ROPE
 from core.sim.world import RopeWorld
-from core.trajectory import GRIPPER_CLOSED, GRIPPER_OPEN
 
 R = OVERHAND_ROPE.radius
 

@@ -1,14 +1,14 @@
 """A knot tied in simulation by a scripted gripper sequence is an overhand knot and stays one
-when both ends are pulled apart (core.sim.scripted is the prototype of the scripted teacher)."""
+when both ends are pulled apart (tests/scripted_overhand.py's fixed recipe)."""
 
 import numpy as np
 import pytest
 
 from core.knots import analyze, knot_type
-from core.sim import scripted
 from core.sim.params import OVERHAND_ROPE
 from core.sim.state import straight_nodes
 from core.sim.world import RopeWorld
+from tests import scripted_overhand as scripted
 
 MAX_PENETRATION = 4e-3  # of 10 mm rope diameter, at the worst frame of a tightening
 

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
+from core.demos.trajectory import GRIPPER_CLOSED, GRIPPER_OPEN, BimanualTrajectory, GripperTrajectory
 from core.sim.motions import MotionPlan, park, pick_and_place, top_down
 from core.sim.params import FIGURE_EIGHT_ROPE, OVERHAND_ROPE, TABLE
 from core.sim.state import RopeState
 from core.sim.world import RopeWorld
-from core.trajectory import GRIPPER_CLOSED, GRIPPER_OPEN, BimanualTrajectory, GripperTrajectory
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,106 @@
+"""From labelled runs to a trained MMQE Q-function (features, margins, landmarks, fit).
+
+Index letters: a = action, m = feature, s = labelled state.
+
+``train_model`` featurises every labelled step (``FeatureExtractor.state_features``), computes the
+structured margins against the expert's action, featurises the failure states, samples landmarks
+(seeded) from the labelled and failure clouds when the feature set uses them, and calls
+``core.learning.qmodel.fit_mmqe``. The model's provenance records the extractor spec (``"features"``, from
+which ``core.benchmark.evaluate`` rebuilds the extractor), the task, the hyperparameters and the label counts.
+Runs whose last step did not tie the knot get only their chain equalities (``reached_goal=False``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from core.demos.library import DemoLibrary
+from core.learning.features import FeatureExtractor, check_feature_set, sample_landmarks
+from core.learning.labels import LabelSet
+from core.learning.mmqe import FailureState, LabelledExecution, LabelledState, MMQEParams
+from core.learning.qmodel import QModel, fit_mmqe
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    feature_set: str = "bias_cost"
+    C: float = 100.0
+    D: float = 1.0
+    n_landmarks: int = 70
+    landmark_seed: int = 0
+
+    def __post_init__(self) -> None:
+        check_feature_set(self.feature_set)
+
+
+def make_extractor(library: DemoLibrary, labels: LabelSet, config: TrainConfig, *,
+                   parallel: bool = True) -> FeatureExtractor:
+    """The extractor for ``config.feature_set``; landmarks sampled from ``labels``' clouds."""
+    landmarks = None
+    if config.feature_set in ("bias_cost_landmarks", "all"):
+        clouds, names = [], []
+        for r in labels.runs:
+            for i, s in enumerate(r.steps):
+                clouds.append(s.cloud_n3)
+                names.append(f"run{r.execution_id}-step{i}")
+        for k, f in enumerate(labels.all_failures):
+            clouds.append(f.cloud_n3)
+            names.append(f"failure{k}")
+        landmarks = sample_landmarks(clouds, k=config.n_landmarks, seed=config.landmark_seed, source=names)
+    return FeatureExtractor(library, config.feature_set, landmarks=landmarks, parallel=parallel)
+
+
+def labelled_problem(labels: LabelSet, extractor: FeatureExtractor, *,
+                     progress: Callable[[int, int], None] | None = None
+                     ) -> tuple[list[LabelledExecution], list[FailureState]]:
+    """MMQE inputs from labels; ``progress(done, total)`` after each state."""
+    total = labels.n_steps + len(labels.all_failures)
+    done = 0
+    executions = []
+    for r in labels.runs:
+        states = []
+        for s in r.steps:
+            a_star = extractor.library.index(s.action)
+            states.append(LabelledState(extractor.state_features(s.cloud_n3), a_star,
+                                        extractor.margins(s.cloud_n3, a_star)))
+            done += 1
+            if progress:
+                progress(done, total)
+        if states:
+            executions.append(LabelledExecution(tuple(states), reached_goal=r.reached_goal))
+    failures = []
+    for f in labels.all_failures:
+        failures.append(FailureState(extractor.state_features(f.cloud_n3)))
+        done += 1
+        if progress:
+            progress(done, total)
+    return executions, failures
+
+
+def train_model(library: DemoLibrary, labels: LabelSet, config: TrainConfig, *, task: str,
+                progress: Callable[[int, int], None] | None = None,
+                provenance: dict[str, Any] | None = None) -> QModel:
+    if not labels.runs:
+        raise ValueError("no labelled runs to train on")
+    extractor = make_extractor(library, labels, config)
+    executions, failures = labelled_problem(labels, extractor, progress=progress)
+    params = MMQEParams(C=config.C, D=config.D)
+    return fit_mmqe(executions, failures, params=params, feature_names=extractor.feature_names,
+                    provenance={**(provenance or {}), "task": task, "features": extractor.spec(),
+                                "feature_set": config.feature_set, "n_runs": len(labels.runs),
+                                "n_steps": labels.n_steps, "n_failure_states": len(labels.all_failures),
+                                "landmark_seed": config.landmark_seed})
+
+
+def subsets(n_runs: int, size: int, *, n_subsets: int = 3, seed: int = 0) -> list[list[int]]:
+    """``n_subsets`` random subsets (sorted run indices) of ``size`` runs, seeded (Table II)."""
+    rng = np.random.default_rng(seed)
+    size = min(size, n_runs)
+    return [sorted(int(i) for i in rng.choice(n_runs, size=size, replace=False)) for _ in range(n_subsets)]
+
+
+__all__ = ["TrainConfig", "labelled_problem", "make_extractor", "subsets", "train_model"]

@@ -1,0 +1,106 @@
+"""Benchmark protocol: perturbation, task specs, state sets."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from core.benchmark.tasks import (
+    EVAL_SEED,
+    HOLDOUT_SEED,
+    PROTOCOL,
+    TASKS,
+    draw_seeds,
+    load_states,
+    perturb,
+    push,
+    restore_length,
+    straight_state,
+    tent_weights,
+)
+from core.knots import crossing_count
+from core.sim.params import OVERHAND_ROPE
+from core.sim.world import RopeWorld
+
+ROPE = OVERHAND_ROPE
+
+
+@pytest.fixture(scope="module")
+def world():
+    with RopeWorld(ROPE) as w:
+        yield w
+
+
+def test_task_specs():
+    assert TASKS["overhand"].max_actions == 5 and TASKS["figure_eight"].max_actions == 6
+    assert TASKS["overhand"].goal == "overhand" and TASKS["figure_eight"].goal == "figure_eight"
+    assert TASKS["figure_eight"].rope.radius > TASKS["overhand"].rope.radius
+
+
+def test_tents_five_points_fall_to_zero_halfway():
+    nodes = straight_state(ROPE).nodes()
+    idx, w = tent_weights(nodes, 5)
+    assert len(idx) == 5 and np.all(np.diff(idx) > 0)
+    spacing = np.diff(idx)
+    assert np.all(np.abs(spacing - spacing[0]) <= 1)  # evenly spaced
+    assert np.allclose(w[np.arange(5), idx], 1.0, atol=0.1)
+    for p in range(4):
+        mid = (idx[p] + idx[p + 1]) // 2
+        assert w[p, mid] <= 0.1 and w[p, idx[p + 1]] == 0.0
+    assert w.sum(axis=0).max() <= 1.0 + 1e-9  # pushes add up without exceeding one push
+
+
+def test_push_displacement_at_most_10cm():
+    nodes = straight_state(ROPE).nodes()
+    for seed in range(20):
+        d = np.linalg.norm(push(nodes, np.random.default_rng(seed)) - nodes, axis=1)
+        assert d.max() <= PROTOCOL.distance + 1e-12
+        assert d.max() > 0.09  # a push point moves by the full distance
+        assert np.allclose((push(nodes, np.random.default_rng(seed)) - nodes)[:, 2], 0.0)
+
+
+def test_restore_length_keeps_length():
+    nodes = straight_state(ROPE).nodes()
+    pushed = push(nodes, np.random.default_rng(3))
+    out = restore_length(pushed, n_links=ROPE.n_links, link_length=ROPE.link_length)
+    assert abs(np.linalg.norm(np.diff(out, axis=0), axis=1).sum() - ROPE.length) < 1e-9
+
+
+def test_perturb_follows_protocol_and_is_reproducible(world):
+    base = straight_state(ROPE)
+    for seed in range(3):
+        s = perturb(base, np.random.default_rng(seed), world)
+        nodes = s.nodes()
+        length = np.linalg.norm(np.diff(nodes, axis=0), axis=1).sum()
+        assert abs(length - ROPE.length) < 0.01
+        assert crossing_count(nodes) == 0
+        world.reset(s)
+        assert world.on_table()
+        assert nodes[:, 2].max() < 3 * ROPE.radius  # settled on the table
+        assert np.abs(np.asarray(s.linear_velocity_l3)).max() < 0.05
+        moved = np.linalg.norm(nodes[:, :2] - base.nodes()[:, :2], axis=1)
+        assert moved.max() > 0.03  # it was perturbed
+        assert perturb(base, np.random.default_rng(seed), world).equals(s)
+
+
+def test_draw_seeds_prefix_stable():
+    assert draw_seeds(5, 3) == draw_seeds(5, 10)[:3]
+    assert draw_seeds(5, 3) != draw_seeds(6, 3)
+
+
+@pytest.mark.parametrize("task", ["overhand", "figure_eight"])
+def test_shipped_state_sets_are_reproducible(task, world):
+    from core.benchmark.tasks import build_state_set
+    from core.datasets import data_path
+    from core.demos.library import read_library
+
+    ev, ho = load_states(task, "eval"), load_states(task, "holdout")
+    assert len(ev) == 100 and len(ho) == 100
+    assert ev.seed == EVAL_SEED and ho.seed == HOLDOUT_SEED
+    for s in (*ev.states[:5], *ho.states[:5]):
+        assert crossing_count(s.nodes()) == 0
+    lib = read_library(data_path(TASKS[task].library_file))
+    # The module's world holds the overhand rope; other tasks build their own.
+    again = build_state_set(task, EVAL_SEED, 2, library=lib, world=world if task == "overhand" else None)
+    assert again.sources == ev.sources[:2]
+    assert all(a.equals(b) for a, b in zip(again.states, ev.states[:2], strict=True))

@@ -1,0 +1,48 @@
+"""Labels HDF5: round trip through the one writer, in the app's export layout."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from core.learning.labels import (
+    CandidateRecord,
+    FailureRecord,
+    LabelledRun,
+    LabelledStep,
+    LabelSet,
+    read_labels,
+    write_labels,
+)
+
+
+def _step(rng: np.random.Generator, action: str, knot: bool) -> LabelledStep:
+    return LabelledStep(rng.normal(size=(5, 13)), rng.normal(size=(7, 3)), action, knot,
+                        candidates=(CandidateRecord(action, 0, 0.5, "done", "unknot", 1, ""),), labeler="oracle")
+
+
+def test_round_trip(tmp_path: Path) -> None:
+    rng = np.random.default_rng(0)
+    fail = FailureRecord(rng.normal(size=(5, 13)), rng.normal(size=(6, 3)), "overhand", execution_id=3)
+    loose = FailureRecord(rng.normal(size=(5, 13)), rng.normal(size=(6, 3)), "overhand")
+    runs = (LabelledRun(3, "overhand", 11, (_step(rng, "demo0-seg00", False), _step(rng, "demo0-seg01", True)),
+                        (fail,)),
+            LabelledRun(4, "overhand", None, (_step(rng, "demo1-seg00", False),), status="failed"))
+    path = write_labels(LabelSet(runs, (loose,), "overhand"), tmp_path / "labels.h5")
+    with h5py.File(path) as h5:
+        assert set(h5) == {"3-00", "3-01", "4-00", "f0", "f1"}
+        assert h5["3-01"]["pred"].asstr()[()] == "3-00"
+        assert h5["3-01"]["knot"][()] == 1
+        assert h5.attrs["n_steps"] == 3 and h5.attrs["n_failures"] == 2
+    back = read_labels(path)
+    assert [r.execution_id for r in back.runs] == [3, 4]
+    assert back.runs[0].reached_goal and not back.runs[1].reached_goal
+    assert back.runs[1].seed is None and back.runs[0].seed == 11
+    np.testing.assert_array_equal(back.runs[0].steps[1].cloud_n3, runs[0].steps[1].cloud_n3)
+    np.testing.assert_array_equal(back.runs[0].steps[0].state_l13, runs[0].steps[0].state_l13)
+    assert back.runs[0].steps[0].candidates == runs[0].steps[0].candidates
+    assert len(back.runs[0].failure_states) == 1 and len(back.failures) == 1
+    np.testing.assert_array_equal(back.failures[0].cloud_n3, loose.cloud_n3)
+    assert back.subset([1]).n_steps == 1
