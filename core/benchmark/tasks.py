@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import datetime
 import json
-import subprocess
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -33,6 +32,7 @@ import numpy as np
 
 from core.demos.library import HDF5_LIBVER
 from core.knots import KnotType, crossing_count
+from core.provenance import git_revision
 from core.sim.params import FIGURE_EIGHT_ROPE, OVERHAND_ROPE, TABLE, RopeParams, TableParams
 from core.sim.state import RopeState, state_from_nodes
 
@@ -239,16 +239,6 @@ def build_state_set(task: str, seed: int, n: int, *, library: DemoLibrary | None
         if own:
             w.close()
     return StateSet(task, name, seed, states, sources, seeds)
-
-
-def git_revision() -> str:
-    """``git rev-parse HEAD`` of the repository, or "" if unavailable."""
-    try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent, capture_output=True,
-                             text=True, timeout=10, check=False)
-    except (OSError, subprocess.SubprocessError):
-        return ""
-    return out.stdout.strip() if out.returncode == 0 else ""
 
 
 def write_state_sets(sets: Sequence[StateSet], path: str | Path, *, library_file: str = "",

@@ -14,6 +14,7 @@ import numpy as np
 
 from core.sim.geometry import capsule_ends, frames_along, joint_gaps, nodes_from_poses, resample_chords
 
+CHORD_TOLERANCE = 0.05  # relative: a simulated rope's joints stretch well under 1%
 STATE_COLUMNS = 13  # position (3), quaternion xyzw (4), linear velocity (3), angular velocity (3)
 
 
@@ -98,21 +99,32 @@ def state_from_nodes(nodes_n3: np.ndarray, *, n_links: int, link_length: float, 
                      table_top: float = 0.0) -> RopeState:
     """A rope at rest along a polyline.
 
-    The polyline (N, 3), N >= 2, is resampled from its first node into ``n_links`` chords of exactly
-    ``link_length`` (extended straight past its end if it is too short; a longer one is cut), lifted
-    where needed so that no node is below ``table_top + radius``, and given twist-free capsule frames.
+    The polyline (N, 3), N >= 2, is lifted where needed so that no node is below
+    ``table_top + radius`` and given twist-free capsule frames, one capsule centred on each chord.
+    A polyline that already is a rope of ``n_links`` links (its chords within ``CHORD_TOLERANCE`` of
+    ``link_length``, e.g. a simulated state's nodes) is kept as it is: resampling it would walk the
+    small stretch of every joint into a drift along the rope (up to 57 mm over a shipped state).
+    Any other polyline is resampled from its first node into ``n_links`` chords of exactly
+    ``link_length`` (extended straight past its end if it is too short; a longer one is cut).
     """
     nodes = np.asarray(nodes_n3, dtype=np.float64)
     if nodes.ndim != 2 or nodes.shape[1] != 3 or nodes.shape[0] < 2:
         raise ValueError(f"nodes_n3 must have shape (N >= 2, 3), got {nodes.shape}")
     lifted = nodes.copy()
     lifted[:, 2] = np.maximum(lifted[:, 2], table_top + radius)
-    chords = resample_chords(lifted, link_length, n_links)
+    chords = lifted if _is_rope(lifted, n_links, link_length) else resample_chords(lifted, link_length, n_links)
     # lifting after resampling could change chord lengths; resampling a lifted polyline keeps z >= bound
     # because chords interpolate between lifted points (convex combination), so no second pass needed.
     quat_l4 = frames_along(chords)
     centre_l3 = 0.5 * (chords[:-1] + chords[1:])
     return RopeState.at_rest(centre_l3, quat_l4, link_length=link_length)
+
+
+def _is_rope(nodes_n3: np.ndarray, n_links: int, link_length: float) -> bool:
+    if len(nodes_n3) != n_links + 1:
+        return False
+    chord_l = np.linalg.norm(np.diff(nodes_n3, axis=0), axis=1)
+    return bool(np.all(np.abs(chord_l - link_length) <= CHORD_TOLERANCE * link_length))
 
 
 def straight_nodes(*, n_links: int, link_length: float, radius: float, table_top: float = 0.0,

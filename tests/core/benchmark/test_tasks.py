@@ -20,6 +20,7 @@ from core.benchmark.tasks import (
 )
 from core.knots import crossing_count
 from core.sim.params import OVERHAND_ROPE
+from core.sim.state import RopeState
 from core.sim.world import RopeWorld
 
 ROPE = OVERHAND_ROPE
@@ -88,6 +89,13 @@ def test_draw_seeds_prefix_stable():
     assert draw_seeds(5, 3) != draw_seeds(6, 3)
 
 
+STATE_TOLERANCE = 1e-9  # m, and the same bound on quaternions and velocities
+
+
+def _max_difference(a: RopeState, b: RopeState) -> float:
+    return float(np.max(np.abs(a.to_array() - b.to_array())))
+
+
 @pytest.mark.parametrize("task", ["overhand", "figure_eight"])
 def test_shipped_state_sets_are_reproducible(task, world):
     from core.benchmark.tasks import build_state_set
@@ -103,4 +111,10 @@ def test_shipped_state_sets_are_reproducible(task, world):
     # The module's world holds the overhand rope; other tasks build their own.
     again = build_state_set(task, EVAL_SEED, 2, library=lib, world=world if task == "overhand" else None)
     assert again.sources == ev.sources[:2]
-    assert all(a.equals(b) for a, b in zip(again.states, ev.states[:2], strict=True))
+    # The regeneration is bit-exact on the machine that wrote the sets; another CPU rounds the last bits
+    # differently (5.6e-17 to 1.4e-16 m measured) and the settle damps them. A changed protocol, seed or
+    # source state moves the rope by millimetres.
+    for a, b in zip(again.states, ev.states[:2], strict=True):
+        assert _max_difference(a, b) < STATE_TOLERANCE
+        moved = RopeState.from_array(b.to_array() + np.r_[1e-6, np.zeros(12)], link_length=b.link_length)
+        assert _max_difference(a, moved) > STATE_TOLERANCE  # the check can fail

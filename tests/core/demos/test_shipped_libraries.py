@@ -9,6 +9,7 @@ from core.benchmark.mdp import MDPParams, Transition
 from core.benchmark.tasks import TASKS
 from core.datasets import data_path
 from core.demos.library import parse_segment_name, read_library
+from core.demos.trajectory import GRIPPERS, BimanualTrajectory, GripperTrajectory
 from core.sim.state import RopeState
 from core.sim.world import RopeWorld
 from core.teacher import get_script
@@ -57,23 +58,52 @@ def test_library_loads_with_consistent_shapes(task):
         assert kind == "recovery" or steps[0] == 0
 
 
-def _replay(task, segs, world):
-    """Execute a demonstration's segments from its recorded start state; the chained start states
-    must be exactly the recorded ones. Returns the final outcome."""
+def _nudged(state: RopeState) -> RopeState:
+    """The state with every number moved by a few ulps: what another CPU's last-bit rounding does."""
+    a = state.to_array()
+    return RopeState.from_array(np.nextafter(np.nextafter(a, np.inf), np.inf), link_length=state.link_length)
+
+
+def _replay_chain(task, segs, world, *, nudge: bool = False) -> tuple[list, list[float]]:
+    """Execute a demonstration's segments in a chain from its recorded (optionally nudged) start state,
+    as the teacher did. Returns the outcomes and, per later segment, the median node distance between
+    the chained and the recorded start state."""
     mdp = MDPParams(rope=TASKS[task].rope)
     link = TASKS[task].rope.link_length
     state = RopeState.from_array(segs[0].rope_state_l13, link_length=link)
-    out = None
+    state = _nudged(state) if nudge else state
+    outcomes, drift = [], []
     for s in segs:
-        assert state.equals(RopeState.from_array(s.rope_state_l13, link_length=link)), s.name
+        recorded = RopeState.from_array(s.rope_state_l13, link_length=link)
+        if outcomes:
+            drift.append(float(np.median(np.linalg.norm(state.nodes() - recorded.nodes(), axis=1))))
         out = execute(world, state, s.trajectory, params=mdp)
-        assert out.failure is None, (s.name, out.failure)
+        outcomes.append(out)
         state = out.next_state
-    return out
+    return outcomes, drift
+
+
+def _assert_ties(task, segs, outcomes) -> None:
+    """The outcome class of every step: no failure, the teacher's check passes, the goal at the end."""
+    script = get_script(task)
+    for s, out in zip(segs, outcomes, strict=True):
+        assert out.failure is None, (s.name, out.failure)
+        assert script.check(s.step, out.next_state.nodes()), (s.name, out.knot, out.n_crossings)
+    assert outcomes[-1].knot == TASKS[task].goal, segs[-1].name
+
+
+# Chained replays drift from the recorded states across CPUs (last-bit differences amplified by
+# contact: 5-25 mm by the end of an overhand demonstration, measured on an AVX2 machine against the
+# AVX-512 machine that built the library). Within one machine the chain is bit-exact
+# (tests/core/sim/test_determinism.py); across machines only outcome classes are compared exactly.
+# A demonstration replayed wrongly (another segment, a truncated trajectory) ends far beyond this.
+MAX_MEDIAN_DRIFT = 0.03  # m
 
 
 @pytest.mark.parametrize("task", SHIPPED)
 def test_replaying_sample_of_demonstrations_ties_the_knot(task):
+    """Two demonstrations replayed as recorded and nudged by a few ulps (a foreign CPU simulated here)
+    reach the same outcome class at every step."""
     lib = _library(task)
     demos = _demos(lib)
     keys = sorted(demos)
@@ -81,7 +111,31 @@ def test_replaying_sample_of_demonstrations_ties_the_knot(task):
     sample = [keys[i] for i in rng.choice(len(keys), size=min(2, len(keys)), replace=False)]
     with RopeWorld(TASKS[task].rope) as world:
         for key in sample:
-            assert _replay(task, demos[key], world).knot == TASKS[task].goal, key
+            for nudge in (False, True):
+                outcomes, drift = _replay_chain(task, demos[key], world, nudge=nudge)
+                _assert_ties(task, demos[key], outcomes)
+                assert max(drift) < MAX_MEDIAN_DRIFT, (key, nudge, drift)
+
+
+def test_replay_checks_fail_on_a_broken_demonstration():
+    """The outcome-class checks are not vacuous: a truncated trajectory or a shifted start fails them."""
+    task = "overhand"
+    lib = _library(task)
+    segs = _demos(lib)[("demo", 0)]
+    mdp = MDPParams(rope=TASKS[task].rope)
+    link = TASKS[task].rope.link_length
+    script = get_script(task)
+    start = RopeState.from_array(segs[0].rope_state_l13, link_length=link)
+    traj = segs[0].trajectory
+    half = len(traj) // 2
+    truncated = BimanualTrajectory(**{g: GripperTrajectory(traj.gripper(g).hmat_t44[:half],
+                                                           traj.gripper(g).opening_t[:half]) for g in GRIPPERS})
+    shifted = start.to_array().copy()
+    shifted[:, 1] += 0.1  # 10 cm sideways: the demonstration's grasps miss the rope
+    with RopeWorld(TASKS[task].rope) as world:
+        for bad_state, bad_traj in ((start, truncated), (RopeState.from_array(shifted, link_length=link), traj)):
+            out = execute(world, bad_state, bad_traj, params=mdp)
+            assert out.failure is not None or not script.check(segs[0].step, out.next_state.nodes())
 
 
 def _every_demonstration():
@@ -92,9 +146,21 @@ def _every_demonstration():
 @pytest.mark.slow
 @pytest.mark.parametrize(("task", "kind", "k"), _every_demonstration(), ids=lambda v: str(v))
 def test_replaying_whole_library_ties_the_knot(task, kind, k):
+    """Every segment, executed from its own recorded start state, passes the teacher's check for its
+    step and the last one ties the goal (one step of amplification, so this holds on any CPU)."""
     segs = _demos(_library(task))[(kind, k)]
+    mdp = MDPParams(rope=TASKS[task].rope)
+    link = TASKS[task].rope.link_length
     with RopeWorld(TASKS[task].rope) as world:
-        assert _replay(task, segs, world).knot == TASKS[task].goal
+        outcomes = [execute(world, RopeState.from_array(s.rope_state_l13, link_length=link), s.trajectory, params=mdp)
+                    for s in segs]
+    _assert_ties(task, segs, outcomes)
+
+
+# Regenerating a demonstration from its seed: the start state is a damped settle, equal across CPUs to
+# ~1e-16 m, so it is compared to 1e-9 m; its first trajectory is planned from that state (1e-9 m);
+# later steps are planned from chained states and compared like the chained replay.
+START_TOLERANCE = 1e-9  # m (and quaternion units, m/s, rad/s)
 
 
 @pytest.mark.parametrize("task", SHIPPED)
@@ -103,13 +169,22 @@ def test_regenerating_first_demonstration_reproduces_it(task):
     segs = _demos(lib)[("demo", 0)]
     spec = LIBRARY_SPECS[task]
     run, _ = run_demo_attempt(task, segs[0].seed, starts=spec.starts)
-    assert run.success and len(run.records) == len(segs)
-    for rec, seg in zip(run.records, segs, strict=True):
-        assert np.array_equal(rec.start_state.to_array(), seg.rope_state_l13)
-        for g in ("l", "r"):
-            a, b = rec.trajectory.gripper(g), seg.trajectory.gripper(g)
-            assert np.array_equal(a.hmat_t44, b.hmat_t44) and np.array_equal(a.opening_t, b.opening_t)
-        assert np.allclose(rec.cloud_n3.astype(np.float32), seg.cloud_n3)
+    assert run.success, run.error
+    assert len(run.records) == len(segs)
+    first, seg0 = run.records[0], segs[0]
+    assert np.max(np.abs(first.start_state.to_array() - seg0.rope_state_l13)) < START_TOLERANCE
+    for g in ("l", "r"):
+        a, b = first.trajectory.gripper(g), seg0.trajectory.gripper(g)
+        assert a.hmat_t44.shape == b.hmat_t44.shape
+        assert np.max(np.abs(a.hmat_t44 - b.hmat_t44)) < 1e-6  # float32-stored poses: 1 ulp at 1 m is 6e-8
+        assert np.array_equal(a.opening_t, b.opening_t)
+    assert np.allclose(first.cloud_n3.astype(np.float32), seg0.cloud_n3, atol=1e-6)
+    for rec, seg in zip(run.records[1:], segs[1:], strict=True):
+        d = np.linalg.norm(rec.start_state.nodes() - RopeState.from_array(seg.rope_state_l13,
+                                                                          link_length=rec.start_state.link_length).nodes(),
+                           axis=1)
+        assert float(np.median(d)) < MAX_MEDIAN_DRIFT, seg.name
+    assert run.final_knot == TASKS[task].goal
 
 
 @pytest.mark.parametrize("task", SHIPPED)

@@ -55,3 +55,30 @@ def test_straight_nodes_are_centred() -> None:
     r = OVERHAND_ROPE
     n = straight_nodes(n_links=r.n_links, link_length=r.link_length, radius=r.radius, angle=np.pi / 2)
     assert np.allclose(n.mean(axis=0), [0, 0, r.radius]) and np.allclose(n[-1] - n[0], [0, r.length, 0])
+
+
+@pytest.mark.parametrize("task", ["overhand", "figure_eight"])
+def test_rebuilding_shipped_states_keeps_every_node_in_place(task: str) -> None:
+    """A zero-noise rebuild of a simulated rope keeps it where it was (<= 0.1 mm per node, all 200 shipped
+    states): the nodes are a rope already and are not resampled (resampling drifted up to 57 mm)."""
+    from core.benchmark.tasks import TASKS, load_states
+
+    rope = TASKS[task].rope
+    worst = 0.0
+    for split in ("eval", "holdout"):
+        for state in load_states(task, split).states:
+            nodes = state.nodes()
+            again = state_from_nodes(nodes, n_links=rope.n_links, link_length=rope.link_length, radius=rope.radius)
+            worst = max(worst, float(np.linalg.norm(again.nodes() - nodes, axis=1).max()))
+    assert worst <= 1e-4
+
+
+def test_state_from_nodes_resamples_a_polyline_that_is_not_a_rope() -> None:
+    """Nodes half a link apart (twice as many) are resampled into exact links along the same line."""
+    rope = OVERHAND_ROPE
+    fine = straight_nodes(n_links=2 * rope.n_links, link_length=rope.link_length / 2, radius=rope.radius)
+    fine[:, 1] += 0.05 * np.sin(np.linspace(0.0, np.pi, len(fine)))
+    state = state_from_nodes(fine, n_links=rope.n_links, link_length=rope.link_length, radius=rope.radius)
+    chord = np.linalg.norm(np.diff(state.nodes(), axis=0), axis=1)
+    np.testing.assert_allclose(chord, rope.link_length, rtol=1e-6)
+    assert np.linalg.norm(state.nodes()[0] - fine[0]) < 1e-9
