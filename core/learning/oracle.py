@@ -38,7 +38,7 @@ import multiprocessing as mp
 import time
 from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import TYPE_CHECKING, Literal, Union
 
 import numpy as np
 
@@ -50,6 +50,11 @@ from core.learning.features import FeatureExtractor
 from core.learning.labels import CandidateRecord, FailureRecord, LabelledRun, LabelledStep
 from core.learning.qmodel import QModel
 from core.sim.state import RopeState
+
+if TYPE_CHECKING:
+    from core.learning.expert import Expert, ExpertParams
+
+LabelerParams = Union["OracleParams", "ExpertParams"]
 
 LABEL_SEED = 3000  # training starts: distinct from the eval (1000) and holdout (2000) seeds
 
@@ -236,7 +241,7 @@ class Oracle:
 # Many executions, in spawned worker processes
 
 
-_WORKER: tuple[Oracle, list[RopeState]] | None = None
+_WORKER: tuple[Oracle | Expert, list[RopeState], bool] | None = None
 
 
 def _starts(library: DemoLibrary, config: EpisodeConfig) -> list[RopeState]:
@@ -245,7 +250,7 @@ def _starts(library: DemoLibrary, config: EpisodeConfig) -> list[RopeState]:
             for s in library if s.kind == "demo" and s.step == 0]
 
 
-def start_state(oracle: Oracle, starts: list[RopeState], draw_seed: int) -> RopeState:
+def start_state(oracle: Oracle | Expert, starts: list[RopeState], draw_seed: int) -> RopeState:
     """The perturbed start of draw ``draw_seed``: same recipe as ``core.benchmark.tasks.build_state_set``."""
     from core.benchmark.tasks import perturb
 
@@ -255,40 +260,56 @@ def start_state(oracle: Oracle, starts: list[RopeState], draw_seed: int) -> Rope
     return perturb(src, rng, world)
 
 
-def _init(library_path: str, config: EpisodeConfig, params: OracleParams) -> None:
+def _init(library_path: str, config: EpisodeConfig, params: LabelerParams, dagger: bool) -> None:
     global _WORKER
+    from core.learning.expert import Expert, ExpertParams
+
     library = read_library(library_path)
-    oracle = Oracle(library, config=config, params=params, parallel_registration=False)
-    _WORKER = (oracle, _starts(library, config))
+    labeler: Oracle | Expert
+    if isinstance(params, ExpertParams):
+        labeler = Expert(library, config=config, params=params, parallel_registration=False)
+    else:
+        labeler = Oracle(library, config=config, params=params, parallel_registration=False)
+    _WORKER = (labeler, _starts(library, config), dagger)
 
 
-def _init_pool_worker(library_path: str, config: EpisodeConfig, params: OracleParams) -> None:
+def _init_pool_worker(library_path: str, config: EpisodeConfig, params: LabelerParams, dagger: bool) -> None:
     from core.parallel.worker_guard import exit_with_parent
 
     exit_with_parent()
-    _init(library_path, config, params)
+    _init(library_path, config, params, dagger)
 
 
 def _job(job: tuple[int, int]) -> OracleResult:
+    from core.learning.expert import Expert
+
     assert _WORKER is not None
     execution_id, draw_seed = job
-    oracle, starts = _WORKER
-    return oracle.label(start_state(oracle, starts, draw_seed), execution_id=execution_id, seed=draw_seed)
+    labeler, starts, dagger = _WORKER
+    start = start_state(labeler, starts, draw_seed)
+    if isinstance(labeler, Expert):
+        remaining = None
+        if dagger:  # start where the rollout policy (the current model) goes wrong
+            start, remaining = labeler.policy_start(start, labeler.rollout_policy)
+        return labeler.label(start, execution_id=execution_id, seed=draw_seed, remaining=remaining)
+    return labeler.label(start, execution_id=execution_id, seed=draw_seed)
 
 
 def label_many(library_path: str, config: EpisodeConfig, *, n: int, seed: int = LABEL_SEED,
-               params: OracleParams | None = None, n_workers: int = 1, skip: Collection[int] = (),
-               on_result: Callable[[OracleResult], None] | None = None) -> list[OracleResult]:
+               params: LabelerParams | None = None, n_workers: int = 1, skip: Collection[int] = (),
+               on_result: Callable[[OracleResult], None] | None = None, dagger: bool = False) -> list[OracleResult]:
     """Label executions 0..n-1 except ``skip`` from perturbed starts drawn with ``seed`` (execution i
     starts from ``core.benchmark.tasks.draw_seeds(seed, n)[i]``, so a longer run extends a shorter one), in
-    ``n_workers`` spawned processes if > 1; results in execution order."""
+    ``n_workers`` spawned processes if > 1; results in execution order. ``params``: the oracle's, or the
+    judging expert's (``core.learning.expert.ExpertParams``; with ``dagger`` each execution starts where
+    the expert's rollout model goes wrong, see ``Expert.policy_start``)."""
     from core.benchmark.tasks import draw_seeds
 
     params = params or OracleParams()
     jobs = [job for job in enumerate(draw_seeds(seed, n)) if job[0] not in skip]
     results: dict[int, OracleResult] = {}
     if n_workers <= 1:
-        _init(library_path, config, params)
+        _init(library_path, config, params, dagger)
         try:
             for job in jobs:
                 r = _job(job)
@@ -301,7 +322,7 @@ def label_many(library_path: str, config: EpisodeConfig, *, n: int, seed: int = 
     else:
         ctx = mp.get_context("spawn")
         with cf.ProcessPoolExecutor(max_workers=n_workers, mp_context=ctx, initializer=_init_pool_worker,
-                                    initargs=(library_path, config, params)) as pool:
+                                    initargs=(library_path, config, params, dagger)) as pool:
             futures = {pool.submit(_job, job): job[0] for job in jobs}
             for fut in cf.as_completed(futures):
                 r = fut.result()

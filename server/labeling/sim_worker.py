@@ -91,7 +91,7 @@ def simulate(job: SimJob) -> SimOutput:
 
 def perturbed_start(mdp: MDPParams, state_l13: np.ndarray, seed: int) -> np.ndarray:
     """The benchmark perturbation (``core.benchmark.tasks.perturb``) of a library start state, settled."""
-    from core import tasks  # type: ignore[attr-defined]
+    from core.benchmark import tasks
 
     world = _transition(mdp)._get_world()
     state = RopeState.from_array(state_l13, link_length=mdp.rope.link_length)

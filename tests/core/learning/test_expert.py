@@ -1,0 +1,56 @@
+"""The judging expert simulates the cheapest candidates and labels the best one, judged by rollouts."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from core.benchmark.evaluate import EpisodeConfig
+from core.demos.library import DemoLibrary
+from core.learning.expert import Expert, ExpertParams, Judged
+from tests.core.tiny_library import start_of, tiny_library  # noqa: F401
+
+
+def test_expert_labels_the_best_candidate_and_keeps_every_verdict(tiny_library: DemoLibrary) -> None:  # noqa: F811
+    config = EpisodeConfig.for_task("overhand")
+    expert = Expert(tiny_library, config=config, params=ExpertParams(n_candidates=4, n_rollouts=2))
+    try:
+        result = expert.label(start_of(tiny_library, 1), execution_id=3, seed=5)
+        again = expert.label(start_of(tiny_library, 1), execution_id=3, seed=5)
+    finally:
+        expert.close()
+    assert result.found and result.run.reached_goal and result.run.status == "complete"
+    assert [s.action for s in result.run.steps] == ["demo0-seg01", "demo0-seg02"]
+    assert [s.action for s in again.run.steps] == [s.action for s in result.run.steps]
+    assert again.n_simulations == 0  # every outcome came from the cache: deterministic and reused
+    for step in result.run.steps:
+        assert len(step.candidates) == 4 and step.labeler == "expert"
+        assert [c.rank for c in step.candidates] == [0, 1, 2, 3]
+        assert all(c.knot_type for c in step.candidates)  # each one simulated, with its verdict
+
+
+def test_expert_keeps_no_labels_when_the_knot_is_out_of_reach(tiny_library: DemoLibrary) -> None:  # noqa: F811
+    config = EpisodeConfig.for_task("overhand")
+    expert = Expert(tiny_library, config=config, params=ExpertParams(n_candidates=1, n_rollouts=0))
+    try:  # one action left, two needed: the execution fails and its start becomes a failure state
+        result = expert.label(start_of(tiny_library, 1), remaining=1)
+    finally:
+        expert.close()
+    assert not result.found and result.run.steps == () and len(result.run.failure_states) == 1
+
+
+def _judged(tier: int, to_goal: float, cost: float) -> Judged:
+    return Judged(action=0, rank=0, cost=cost, outcome=None, tier=tier, actions_to_goal=to_goal)  # type: ignore[arg-type]
+
+
+def test_verdict_order_prefers_knots_then_fewer_actions_then_lower_cost() -> None:
+    now, later, sooner, cheap, stuck, fails = (_judged(3, 1, 5.0), _judged(2, 3, 1.0), _judged(2, 2, 9.0),
+                                               _judged(2, 2, 2.0), _judged(1, math.inf, 0.5), _judged(0, math.inf, 0.1))
+    ranked = sorted([fails, stuck, later, sooner, cheap, now], key=lambda j: j.key, reverse=True)
+    assert ranked == [now, cheap, sooner, later, stuck, fails]
+
+
+def test_expert_params_are_checked() -> None:
+    with pytest.raises(ValueError):
+        ExpertParams(n_candidates=0)
