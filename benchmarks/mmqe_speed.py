@@ -1,7 +1,7 @@
 """Solve time of the MMQE QP at the paper's scale, on synthetic labels (not a test).
 
 Default size: 130 labelled executions of 3-6 steps (4.5 on average, ~585 states), 148 actions,
-50 failure states, and the DESIGN §7 feature layout: action bias one-hot (148) + shared
+50 failure states, and the docs/design.md §7 feature layout: action bias one-hot (148) + shared
 registration cost (1) + end-effector distance (1) + 70 landmarks (identical across a state's
 actions) = 220 features; ``--per-action-reg`` adds the per-action registration component
 (M = 368); ``--dense`` replaces all features by dense random numbers (the worst case for sparsity).

@@ -1,4 +1,4 @@
-"""``knotlab tasks build|info``: benchmark initial-state sets (DESIGN §8)."""
+"""``knotlab tasks build|info``: benchmark initial-state sets (docs/design.md §8)."""
 
 from __future__ import annotations
 

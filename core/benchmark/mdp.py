@@ -1,4 +1,4 @@
-"""The demonstration MDP (DESIGN §7): state = settled rope, action = a library segment.
+"""The demonstration MDP (docs/design.md §7): state = settled rope, action = a library segment.
 
 A transition registers the segment's start cloud onto the state's cloud (exact TPS-RPM), warps the
 segment's gripper trajectory through that registration, executes it in a freshly reset world and

@@ -1,4 +1,4 @@
-"""Policies of the demonstration MDP behind one interface (paper §VI-A, DESIGN §7).
+"""Policies of the demonstration MDP behind one interface (paper §VI-A, docs/design.md §7).
 
 Index letters: a = action (library segment), m = feature.
 

@@ -1,4 +1,4 @@
-"""Success rates with confidence intervals for benchmark reports (DESIGN §8).
+"""Success rates with confidence intervals for benchmark reports (docs/design.md §8).
 
 The Wilson score interval is used because benchmark sets are small (100 states) and rates near
 0 or 1 are common: unlike the normal approximation it stays inside [0, 1] and does not collapse

@@ -2,7 +2,7 @@
 
 Index letters: n = rope node, l = rope link (capsule), p = perturbation point, s = state in a set.
 
-Perturbation (DESIGN §8, paper §VI-A): choose ``n_points`` evenly spaced points along the rope (at
+Perturbation (docs/design.md §8, paper §VI-A): choose ``n_points`` evenly spaced points along the rope (at
 arc-length fractions (p + 1/2) / n_points), push each ``distance`` in a uniformly random horizontal
 direction with a *tent* profile that is 1 at the point and falls linearly to 0 halfway to the
 neighbouring points (the pushes add up), redraw until the pushed rope does not cross itself in

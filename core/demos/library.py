@@ -1,4 +1,4 @@
-"""Demonstration segments and libraries, stored as HDF5 (DESIGN §5).
+"""Demonstration segments and libraries, stored as HDF5 (docs/design.md §5).
 
 Index letters: n = cloud point, k = rope node, l = rope link (capsule), t = trajectory frame.
 

@@ -4,7 +4,7 @@ Index letters: n = rope node, g = node of the projected polyline (consecutive no
 on the table plane are merged), s = segment (from node s to node s + 1), c = crossing, q = query
 segment (pieces of candidate closing arcs), k = candidate closing direction.
 
-Method (docs/design.md, knots):
+Method (docs/design.md §4):
 
 1. Project the nodes along world z onto the table plane. Consecutive nodes that coincide there
    (duplicates, vertical pieces) are merged; the segments around them keep their own end heights.

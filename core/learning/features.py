@@ -1,4 +1,4 @@
-"""Feature maps phi(s, a) of the demonstration MDP and the structured margin (paper §V, DESIGN §7).
+"""Feature maps phi(s, a) of the demonstration MDP and the structured margin (paper §V, docs/design.md §7).
 
 Index letters: a = action (library segment, A of them), m = feature, k = landmark (K), g = gripper
 (0 = "l", 1 = "r"), t = sampled trajectory frame, n = cloud point.
@@ -10,7 +10,7 @@ Features, concatenated in this order (``FeatureExtractor.feature_names`` names e
   unit-box coordinates, ``core.registration.registrar``) as a shared column and in the action's own column.
 - ``ee`` (1, feature sets ``*_ee``): over both grippers, the largest distance (metres) from the
   warped *first* closing position of the demo trajectory to the nearest point of the state's cloud;
-  a gripper that never closes contributes 0. First closing, as DESIGN §6/§7 and the paper ("at the
+  a gripper that never closes contributes 0. First closing, as docs/design.md §6/§7 and the paper ("at the
   first time the gripper closes"); the authors' code used the last one.
 - ``landmark[k]`` (K, feature sets ``*_landmarks``): ``exp(-r(s, l_k) / bandwidth)`` for the cheap
   registration cost of landmark cloud l_k onto the state's cloud, normalised to sum 1, identical for

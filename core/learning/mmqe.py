@@ -1,4 +1,4 @@
-"""Max-margin Q-function estimation (MMQE; paper §IV-C, DESIGN §7).
+"""Max-margin Q-function estimation (MMQE; paper §IV-C, docs/design.md §7).
 
 A linear approximate Q-function ``Q(s, a) = w0 + w . phi(s, a)`` is learnt from labelled executions:
 the expert's action must beat every other action by a structured margin (Eq. 7), and the Q-values
@@ -25,7 +25,7 @@ first line (the structured max-margin problem of §III-C, Eq. 3), ignoring failu
 Choices, where the paper leaves room (see also docs of :class:`MMQEParams`):
 
 - Goal step. Eq. 8 ties only consecutive labelled pairs (i = 1..n_j - 1) while Eq. 6 sums |nu| over
-  i = 1..n_j; the extra term is the goal equality, as in the authors' code and DESIGN §7:
+  i = 1..n_j; the extra term is the goal equality, as in the authors' code and docs/design.md §7:
   the last labelled action reaches the knot, so its Q is -1 + 10 = 9, penalised with D like the
   others. An execution with ``reached_goal=False`` (e.g. cut at the step limit) gets only the
   chain equalities.

@@ -1,4 +1,4 @@
-"""An automatic expert: labels executions by searching with the true simulator (DESIGN §7).
+"""An automatic expert: labels executions by searching with the true simulator (docs/design.md §7).
 
 Index letters: a = action (library segment).
 

@@ -2,7 +2,7 @@
 
 Index letters: k = demonstration (library entry), n = demo point, m = scene point, i = iteration.
 
-Algorithm (paper §III-B; DESIGN §6; the batch formulation of tpsopt, Lee / Hadfield-Menell):
+Algorithm (paper §III-B; docs/design.md §6; the batch formulation of tpsopt, Lee / Hadfield-Menell):
 
 1. Each cloud is scaled into a unit box on its own: ``u = s x + t`` with ``s = 1 / (largest extent)``
    and ``t`` moving the bounding-box centre to 0. Everything below happens in these coordinates; the

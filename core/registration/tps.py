@@ -7,7 +7,7 @@ convention: the linear part acts on row vectors, ``lin_ag`` = B). It is fit by m
     subject to  1^T w = 0,  X^T w = 0,
 
 where B_a is the row of B that says where input axis a goes. The per-axis rotation regulariser keeps the
-linear part near the identity; DESIGN §6 uses ``ROT_COEF = (1e-4, 1e-4, 1e-1)``: in-plane motion is
+linear part near the identity; docs/design.md §6 uses ``ROT_COEF = (1e-4, 1e-4, 1e-1)``: in-plane motion is
 cheap, tilting the table's z axis is expensive. It also makes the fit well posed for coplanar or
 collinear points.
 
@@ -83,7 +83,7 @@ def tps_kernel(x_na: np.ndarray, y_ma: np.ndarray | None = None) -> np.ndarray:
 
 
 def orthonormalize_rotations(mat_n33: np.ndarray) -> np.ndarray:
-    """Turn near-rotations into rotations, keeping the z column (DESIGN §6).
+    """Turn near-rotations into rotations, keeping the z column (docs/design.md §6).
 
     z = normalise(z), y = normalise(z x x), x = y x z. The gripper's approach axis (z) is what the
     warp should preserve most faithfully. Where x is (numerically) parallel to z the cross product is

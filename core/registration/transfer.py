@@ -1,7 +1,7 @@
 """Trajectory transfer: warp a demonstration's gripper trajectories through a registration.
 
 Poses go through the forward warp f (demo -> scene): positions p -> f(p), rotations R -> J_f(p) R
-re-orthonormalised keeping the approach axis z (``core.registration.tps.orthonormalize_rotations``, DESIGN §6).
+re-orthonormalised keeping the approach axis z (``core.registration.tps.orthonormalize_rotations``, docs/design.md §6).
 Openings are copied unchanged. The warped trajectory is checked against the table (tool point below
 ``min_tool_z``) and against the grippers' workspace box.
 
@@ -105,7 +105,7 @@ def closing_positions(
     """Tool position (3,) of each gripper at its first (or last) closing; None if it never closes.
 
     Applied to a transferred trajectory this gives the warped grasp points used by the end-effector
-    feature (DESIGN §7; the original code used the last closing, DESIGN says the first).
+    feature (docs/design.md §7; the original code used the last closing, the paper the first).
     """
     out: dict[GripperName, np.ndarray | None] = {}
     for name in GRIPPERS:

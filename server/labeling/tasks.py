@@ -1,7 +1,7 @@
 """What the labeling app needs to know about a task: its goal knot, action limit and rope.
 
 Taken from ``core.benchmark.tasks.TASKS`` when that module provides it; otherwise from the benchmark protocol
-(DESIGN §8) written down here. ``perturbation_available()`` says whether ``core.benchmark.tasks.perturb``
+(docs/design.md §8) written down here. ``perturbation_available()`` says whether ``core.benchmark.tasks.perturb``
 exists (then new executions start from a perturbed library start state).
 """
 
