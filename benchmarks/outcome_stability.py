@@ -95,7 +95,8 @@ def main() -> None:
     print("step  runs  outcome class changed  crossing count changed")
     for t in sorted(per_step):
         runs, changed, crossings = per_step[t]
-        print(f"{t + 1:4d}  {runs:4d}  {changed:4d} ({changed / runs:6.1%})        {crossings:4d} ({crossings / runs:6.1%})")
+        print(f"{t + 1:4d}  {runs:4d}  {changed:4d} ({changed / runs:6.1%})        "
+              f"{crossings:4d} ({crossings / runs:6.1%})")
     total = [sum(r[i] for r in per_step.values()) for i in range(3)]
     print(f" all  {total[0]:4d}  {total[1]:4d} ({total[1] / total[0]:6.1%})        "
           f"{total[2]:4d} ({total[2] / total[0]:6.1%})")
