@@ -8,21 +8,30 @@ structured margins against the expert's action, featurises the failure states, s
 ``core.learning.qmodel.fit_mmqe``. The model's provenance records the extractor spec (``"features"``, from
 which ``core.benchmark.evaluate`` rebuilds the extractor), the task, the hyperparameters and the label counts.
 Runs whose last step did not tie the knot get only their chain equalities (``reached_goal=False``).
+
+Margins (``TrainConfig.margins``): ``"trajectory"`` is the paper's structured margin (the distance
+between warped gripper trajectories, ``FeatureExtractor.margins``). ``"judged"`` also uses what the
+expert saw simulated at the state (the step's ``CandidateRecord`` s): a candidate that failed must
+lose by at least the state's largest trajectory margin, and a candidate that tied the knot as well
+as the committed one is left out of the margin constraints (both were right), so the learner is
+pushed where the expert knew a candidate was bad, not towards an arbitrary one of equals.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
 from core.demos.library import DemoLibrary
 from core.learning.features import FeatureExtractor, check_feature_set, sample_landmarks
-from core.learning.labels import LabelSet
+from core.learning.labels import LabelledStep, LabelSet
 from core.learning.mmqe import FailureState, LabelledExecution, LabelledState, MMQEParams
 from core.learning.qmodel import QModel, fit_mmqe
+
+MarginKind = Literal["trajectory", "judged"]
 
 
 @dataclass(frozen=True)
@@ -32,9 +41,12 @@ class TrainConfig:
     D: float = 1.0
     n_landmarks: int = 70
     landmark_seed: int = 0
+    margins: MarginKind = "trajectory"
 
     def __post_init__(self) -> None:
         check_feature_set(self.feature_set)
+        if self.margins not in ("trajectory", "judged"):
+            raise ValueError(f"unknown margins {self.margins!r}; known: trajectory, judged")
 
 
 def make_extractor(library: DemoLibrary, labels: LabelSet, config: TrainConfig, *,
@@ -54,10 +66,30 @@ def make_extractor(library: DemoLibrary, labels: LabelSet, config: TrainConfig, 
     return FeatureExtractor(library, config.feature_set, landmarks=landmarks, parallel=parallel)
 
 
+def judged_margins(step: LabelledStep, margin_a: np.ndarray, extractor: FeatureExtractor, *,
+                   goal: str) -> np.ndarray:
+    """``margin_a`` with the expert's verdicts on the step's simulated candidates (module docstring)."""
+    out = margin_a.copy()
+    a_star = extractor.library.index(step.action)
+    failed_margin = float(np.nanmax(margin_a)) if np.any(np.isfinite(margin_a)) else 0.0
+    for c in step.candidates:
+        if c.segment not in extractor.library.names or c.segment == step.action or c.sim_status != "done":
+            continue
+        a = extractor.library.index(c.segment)
+        if c.failure_cause:
+            out[a] = max(out[a], failed_margin)
+        elif step.knot_after and c.knot_type == goal:
+            out[a] = np.nan
+    out[a_star] = 0.0
+    return out
+
+
 def labelled_problem(labels: LabelSet, extractor: FeatureExtractor, *,
-                     progress: Callable[[int, int], None] | None = None
+                     progress: Callable[[int, int], None] | None = None, margins: MarginKind = "trajectory"
                      ) -> tuple[list[LabelledExecution], list[FailureState]]:
     """MMQE inputs from labels; ``progress(done, total)`` after each state."""
+    from core.benchmark.tasks import get_task
+
     total = labels.n_steps + len(labels.all_failures)
     done = 0
     executions = []
@@ -65,8 +97,10 @@ def labelled_problem(labels: LabelSet, extractor: FeatureExtractor, *,
         states = []
         for s in r.steps:
             a_star = extractor.library.index(s.action)
-            states.append(LabelledState(extractor.state_features(s.cloud_n3), a_star,
-                                        extractor.margins(s.cloud_n3, a_star)))
+            margin_a = extractor.margins(s.cloud_n3, a_star)
+            if margins == "judged":
+                margin_a = judged_margins(s, margin_a, extractor, goal=get_task(r.task).goal)
+            states.append(LabelledState(extractor.state_features(s.cloud_n3), a_star, margin_a))
             done += 1
             if progress:
                 progress(done, total)
@@ -87,13 +121,13 @@ def train_model(library: DemoLibrary, labels: LabelSet, config: TrainConfig, *, 
     if not labels.runs:
         raise ValueError("no labelled runs to train on")
     extractor = make_extractor(library, labels, config)
-    executions, failures = labelled_problem(labels, extractor, progress=progress)
+    executions, failures = labelled_problem(labels, extractor, progress=progress, margins=config.margins)
     params = MMQEParams(C=config.C, D=config.D)
     return fit_mmqe(executions, failures, params=params, feature_names=extractor.feature_names,
                     provenance={**(provenance or {}), "task": task, "features": extractor.spec(),
                                 "feature_set": config.feature_set, "n_runs": len(labels.runs),
                                 "n_steps": labels.n_steps, "n_failure_states": len(labels.all_failures),
-                                "landmark_seed": config.landmark_seed})
+                                "landmark_seed": config.landmark_seed, "margins": config.margins})
 
 
 def subsets(n_runs: int, size: int, *, n_subsets: int = 3, seed: int = 0) -> list[list[int]]:
