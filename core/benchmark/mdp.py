@@ -92,6 +92,10 @@ class Transition:
             self._world = RopeWorld(self.params.rope)
         return self._world
 
+    def world(self) -> RopeWorld:
+        """This transition's PyBullet world, built on first use (e.g. to settle a perturbed start in it)."""
+        return self._get_world()
+
     def close(self) -> None:
         if self._world is not None:
             self._world.close()

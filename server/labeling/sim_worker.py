@@ -91,15 +91,15 @@ def simulate(job: SimJob) -> SimOutput:
 
 def perturbed_start(mdp: MDPParams, state_l13: np.ndarray, seed: int) -> np.ndarray:
     """The benchmark perturbation (``core.benchmark.tasks.perturb``) of a library start state, settled."""
-    from core import tasks  # type: ignore[attr-defined]
+    from core.benchmark.tasks import perturb
 
-    world = _transition(mdp)._get_world()
+    world = _transition(mdp).world()
     state = RopeState.from_array(state_l13, link_length=mdp.rope.link_length)
     rng = np.random.default_rng(seed)
-    return tasks.perturb(state, rng, world).to_array()
+    return perturb(state, rng, world).to_array()
 
 
 def warm_up(mdp: MDPParams) -> int:
     """Import the simulator and build a world, so that the first real candidate does not pay for it."""
-    _transition(mdp)._get_world()
+    _transition(mdp).world()
     return os.getpid()
