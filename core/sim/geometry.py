@@ -153,12 +153,6 @@ def segment_distances(a0_k3: np.ndarray, a1_k3: np.ndarray, b0_k3: np.ndarray, b
     return np.linalg.norm(p - q, axis=1)
 
 
-def nonneighbour_pairs(n_links: int) -> tuple[np.ndarray, np.ndarray]:
-    """Index arrays (P,) of capsule pairs (i, j) with j >= i + 2: the pairs that collide."""
-    i, j = np.triu_indices(n_links, k=2)
-    return i, j
-
-
 def min_nonneighbour_distance(
     position_l3: np.ndarray, quaternion_l4: np.ndarray, link_length: float, *, cap: float | None = None
 ) -> tuple[float, tuple[int, int]]:
@@ -195,11 +189,6 @@ def min_segment_pair_distance(start_l3: np.ndarray, end_l3: np.ndarray, *, cap: 
         return cap, (-1, -1)
     lo, hi = sorted((int(i[k]), int(j[k])))
     return float(d[k]), (lo, hi)
-
-
-def polyline_length(nodes_n3: np.ndarray) -> float:
-    nodes = _check("nodes_n3", nodes_n3, (3,))
-    return float(np.linalg.norm(np.diff(nodes, axis=0), axis=1).sum())
 
 
 def resample_chords(nodes_n3: np.ndarray, chord: float, n_chords: int) -> np.ndarray:
@@ -290,20 +279,6 @@ def _transport(v: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         return v if c > 0 else -v
     k = axis / s
     return v * c + np.cross(k, v) * s + k * (k @ v) * (1 - c)
-
-
-def hmat_from_pose(position_3: np.ndarray, quaternion_4: np.ndarray) -> np.ndarray:
-    h = np.eye(4)
-    h[:3, :3] = quat_to_matrix(np.asarray(quaternion_4, float)[None])[0]
-    h[:3, 3] = position_3
-    return h
-
-
-def pose_from_hmat(hmat_44: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    h = np.asarray(hmat_44, float)
-    if h.shape != (4, 4):
-        raise ValueError(f"hmat_44 must have shape (4, 4), got {h.shape}")
-    return h[:3, 3].copy(), matrix_to_quat(h[None, :3, :3])[0]
 
 
 def quat_multiply(a_k4: np.ndarray, b_k4: np.ndarray) -> np.ndarray:

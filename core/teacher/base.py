@@ -36,7 +36,7 @@ import numpy as np
 
 from core.benchmark.mdp import MDPParams, Outcome, execute_trajectory, observe
 from core.demos.library import stored
-from core.demos.trajectory import GRIPPER_CLOSED, GRIPPER_OPEN, BimanualTrajectory, GripperName, GripperTrajectory
+from core.demos.trajectory import GRIPPER_CLOSED, GRIPPER_OPEN, BimanualTrajectory, GripperTrajectory
 from core.knots import KnotType, analyze
 from core.sim.motions import MotionLimits, MotionPlan, Waypoint, park, top_down
 from core.sim.params import RopeParams
@@ -262,28 +262,7 @@ def approach(p: np.ndarray, yaw: float, height: float = APPROACH) -> Waypoint:
     return top_down(np.asarray(p, float) + [0.0, 0.0, height], yaw)
 
 
-def pick_and_carry(plan: MotionPlan, g: GripperName, p: np.ndarray, yaw: float, via_xyz: Sequence[np.ndarray],
-                   lift: float, *, z_lay: float, end_yaw: float | None = None, park_after: bool = True) -> None:
-    """Gripper ``g`` takes the rope at ``p`` (yaw ``yaw``), carries it through ``via_xyz`` (the last
-    one is where it is laid down, at height ``z_lay``) and optionally parks."""
-    yaw_end = yaw if end_yaw is None else end_yaw
-    plan.move(g, [approach(p, yaw)], limits=FREE_LIMITS)
-    plan.move(g, grasp(p, yaw, lift))
-    n = len(via_xyz)
-    yaws = [yaw + (yaw_end - yaw) * (i + 1) / n for i in range(n)]
-    plan.move(g, [top_down(v, y, GRIPPER_CLOSED) for v, y in zip(via_xyz[:-1], yaws[:-1], strict=True)])
-    plan.move(g, [top_down(via_xyz[-1], yaw_end, GRIPPER_CLOSED), *lay(via_xyz[-1], yaw_end, z=z_lay)])
-    if park_after:
-        plan.move(g, [park(g)], limits=FREE_LIMITS)
-
-
 def new_plan(limits: MotionLimits = CARRY_LIMITS) -> MotionPlan:
     """A plan with both grippers parked (every step starts and ends there); ``limits`` for moves
     that do not name their own."""
     return MotionPlan(park("l"), park("r"), limits)
-
-
-def concatenate_plans(trajs: Sequence[BimanualTrajectory]) -> BimanualTrajectory:
-    from core.sim.motions import concatenate
-
-    return concatenate(trajs)
