@@ -22,7 +22,7 @@ import enum
 from typing import Any
 
 import numpy as np
-from sqlalchemy import Boolean, Float, ForeignKey, Index, Integer, String, Text, UniqueConstraint
+from sqlalchemy import BigInteger, Boolean, Float, ForeignKey, Index, Integer, String, Text, UniqueConstraint
 from sqlalchemy.orm import Mapped, mapped_column, relationship
 
 from db.arrays import NumpyArray
@@ -119,7 +119,9 @@ class Execution(Base):
 
     id: Mapped[int] = mapped_column(primary_key=True)
     task: Mapped[str] = mapped_column(String(64), index=True)
-    seed: Mapped[int | None] = mapped_column(Integer)
+    # Draw seeds of the benchmark sets and of the oracle's starts are 32-bit unsigned (migration 0003). SQLite's
+    # INTEGER holds them already; elsewhere the column is a BIGINT.
+    seed: Mapped[int | None] = mapped_column(BigInteger().with_variant(Integer(), "sqlite"))
     library_id: Mapped[int | None] = mapped_column(ForeignKey("libraries.id", ondelete="RESTRICT"), index=True)
     initial_state: Mapped[np.ndarray] = mapped_column(NumpyArray())
     status: Mapped[ExecutionStatus] = mapped_column(

@@ -8,7 +8,7 @@ Run it with ``knotlab serve`` or ``uvicorn --factory server.app:create_app`` (se
 ``KNOTLAB_*`` environment variables, see ``server.settings``).
 
 Resources live on ``app.state`` (``settings``, ``engine``, ``session_factory``, ``worker``) and are
-reached through ``server.deps``; ``app.state.labeling`` (``server.labeling.service.LabelingContext``)
+reached through ``server.deps``; ``app.state.labeling`` (``server.labeling.context.LabelingContext``)
 holds the libraries, the candidate-simulation pool, the event broker and the viser bridge, which join the
 lifespan the same way (start after the worker, stop before it).
 """
@@ -32,12 +32,13 @@ from server.errors import error_responses, install_error_handlers
 from server.jobs.registry import import_job_modules, job_modules
 from server.jobs.service import mark_running_jobs_interrupted
 from server.jobs.worker import JobWorker
+from server.labeling.actions import recover
+from server.labeling.context import LabelingContext
 from server.labeling.events import EventBroker
 from server.labeling.libraries import LibraryRegistry, default_library_paths
 from server.labeling.prepared import Preparer
-from server.labeling.service import LabelingContext, recover
 from server.labeling.simulator import SimulationService, reset_running
-from server.labeling.tasks import task_info
+from server.labeling.task_info import task_info
 from server.routes import evaluations, executions, exports, health, jobs, labelers, models, viewer
 from server.routes.pages import mount_pages
 from server.settings import Settings, settings_from_env

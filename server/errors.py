@@ -1,5 +1,6 @@
 """Uniform JSON errors. Every error response has a human-readable ``detail``; validation errors
-(422) keep FastAPI's per-field list under ``errors`` and summarise it in ``detail``."""
+(422) keep FastAPI's per-field list under ``errors`` and summarise it in ``detail``. The labeling
+modules' errors (``server.labeling.errors``) are answered here with their HTTP status codes."""
 
 from __future__ import annotations
 
@@ -13,6 +14,8 @@ from fastapi.responses import JSONResponse
 from pydantic import BaseModel
 from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm.exc import StaleDataError
+
+from server.labeling.errors import Conflict, InvalidInput, LabelingError, NotFound
 
 log = logging.getLogger(__name__)
 
@@ -67,6 +70,18 @@ async def _validation_error(request: Request, exc: RequestValidationError) -> JS
     )
 
 
+LABELING_STATUS: dict[type[LabelingError], int] = {
+    NotFound: status.HTTP_404_NOT_FOUND,
+    Conflict: status.HTTP_409_CONFLICT,
+    InvalidInput: status.HTTP_422_UNPROCESSABLE_CONTENT,
+}
+
+
+async def _labeling_error(request: Request, exc: LabelingError) -> JSONResponse:
+    code = next((code for kind, code in LABELING_STATUS.items() if isinstance(exc, kind)), status.HTTP_400_BAD_REQUEST)
+    return JSONResponse(status_code=code, content={"detail": exc.message})
+
+
 async def _stale_data(request: Request, exc: StaleDataError) -> JSONResponse:
     return JSONResponse(
         status_code=status.HTTP_409_CONFLICT,
@@ -87,5 +102,6 @@ async def _operational_error(request: Request, exc: OperationalError) -> JSONRes
 
 def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(RequestValidationError, _validation_error)  # type: ignore[arg-type]
+    app.add_exception_handler(LabelingError, _labeling_error)  # type: ignore[arg-type]
     app.add_exception_handler(StaleDataError, _stale_data)  # type: ignore[arg-type]
     app.add_exception_handler(OperationalError, _operational_error)  # type: ignore[arg-type]

@@ -6,7 +6,7 @@ Two kinds, each a cache of work that the labeler's next action would otherwise s
   the seed of the next start of the same task and kind, makes its initial state, ranks the library
   against it and simulates its top candidates;
 * the next step of an execution: once the requested candidates of the current step are simulated,
-  the outcome the expert most likely commits (see ``service.prepare_likely_next_step``) is ranked
+  the outcome the expert most likely commits (see ``new_steps.prepare_likely_next_step``) is ranked
   and its top candidates simulated.
 
 A start or commit that finds its step prepared takes it. The candidates are there, or as many as
@@ -32,7 +32,7 @@ from server.labeling import sim_worker
 from server.labeling.libraries import LoadedLibrary
 from server.labeling.sim_worker import SimJob, SimOutput
 from server.labeling.simulator import SimulationService
-from server.labeling.tasks import TaskInfo
+from server.labeling.task_info import TaskInfo
 
 log = logging.getLogger(__name__)
 

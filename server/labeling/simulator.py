@@ -22,6 +22,7 @@ Design:
 from __future__ import annotations
 
 import concurrent.futures as cf
+import functools
 import hashlib
 import heapq
 import itertools
@@ -286,12 +287,15 @@ class SimulationService:
                     self._known.discard(request.key)
                     break
                 self._in_flight[future] = request
-                future.add_done_callback(lambda f, r=request: self._results.put((r, f)))
+                future.add_done_callback(functools.partial(self._put_result, request))
                 started.append(request)
                 busy += 1
             self._start_background(busy)
         for request in started:
             self._notify(request)
+
+    def _put_result(self, item: SimRequest | _BackgroundJob, future: cf.Future[Any]) -> None:
+        self._results.put((item, future))
 
     def _start_background(self, busy: int) -> None:
         # under self._lock, after the candidates: only into a worker that no candidate wants
@@ -306,7 +310,7 @@ class SimulationService:
                 job.result.set_exception(error)
                 return
             self._background_running = job
-            future.add_done_callback(lambda f, j=job: self._results.put((j, f)))
+            future.add_done_callback(functools.partial(self._put_result, job))
 
     def _finish_background(self, job: _BackgroundJob, future: cf.Future[Any]) -> None:
         error = cf.CancelledError() if future.cancelled() else future.exception()

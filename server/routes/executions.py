@@ -1,7 +1,8 @@
 """Executions: listing and detail, and the labeling session (start, current step, simulate, events,
-replay, commit, failure, undo, skip, resample). The routes are thin: ``server.labeling.service``
-holds the logic; every mutation names its labeler and is one transaction (409 on a concurrent or
-stale change, the database unchanged on any error).
+replay, commit, failure, undo, skip, resample). The routes are thin: ``server.labeling.actions``
+(one transaction each) and ``server.labeling.views`` hold the logic; their errors
+(``server.labeling.errors``) are answered as 404 / 409 / 422 by ``server.errors``. Every mutation
+names its labeler (409 on a concurrent or stale change, the database unchanged on any error).
 """
 
 from __future__ import annotations
@@ -20,8 +21,9 @@ from starlette.concurrency import run_in_threadpool
 from db.models import Candidate, Execution, ExecutionSource, ExecutionStatus, Labeler, Step
 from server.deps import LabelerDep, SessionDep
 from server.errors import error_responses
-from server.labeling import service
-from server.labeling.service import LabelingContext, execution_summary
+from server.labeling import actions, views
+from server.labeling.context import LabelingContext
+from server.labeling.views import execution_summary
 from server.schemas.common import LimitQuery, OffsetQuery, Page
 from server.schemas.executions import ExecutionPublic, ExecutionSummary, StepSummary
 from server.schemas.labeling import (
@@ -126,7 +128,7 @@ def list_prepared(labeling: LabelingDep) -> list[PreparedPublic]:
 def create_execution(
     body: ExecutionCreate, session: SessionDep, labeler: LabelerDep, labeling: LabelingDep
 ) -> ExecutionPublic:
-    execution_id = service.start_execution(session, labeling, body, labeler)
+    execution_id = actions.start_execution(session, labeling, body, labeler)
     return get_execution(execution_id, session)
 
 
@@ -175,7 +177,7 @@ def get_execution(execution_id: int, session: SessionDep) -> ExecutionPublic:
 
 def _view(session: Session, labeling: LabelingContext, execution_id: int) -> CurrentStep:
     session.expire_all()  # a fresh read after the action's commit
-    return CurrentStep(**service.current_view(session, labeling, execution_id))
+    return CurrentStep(**views.current_view(session, labeling, execution_id))
 
 
 @router.get(
@@ -201,7 +203,7 @@ def simulate_candidates(
     execution_id: int, step: int, session: SessionDep, labeler: LabelerDep, labeling: LabelingDep,
     body: SimulateRequest | None = None,
 ) -> SimulateResponse:
-    return SimulateResponse(**service.simulate(session, labeling, execution_id, step, body or SimulateRequest()))
+    return SimulateResponse(**actions.simulate(session, labeling, execution_id, step, body or SimulateRequest()))
 
 
 @router.get(
@@ -211,7 +213,7 @@ def simulate_candidates(
     responses=error_responses(404, 409),
 )
 def get_replay(execution_id: int, step: int, segment: str, session: SessionDep) -> Replay:
-    return Replay(**service.replay(session, execution_id, step, segment))
+    return Replay(**views.replay(session, execution_id, step, segment))
 
 
 @router.post(
@@ -223,7 +225,7 @@ def get_replay(execution_id: int, step: int, segment: str, session: SessionDep) 
 def commit_candidate(
     execution_id: int, body: CommitRequest, session: SessionDep, labeler: LabelerDep, labeling: LabelingDep
 ) -> CurrentStep:
-    service.commit(session, labeling, execution_id, body, labeler)
+    actions.commit(session, labeling, execution_id, body, labeler)
     return _view(session, labeling, execution_id)
 
 
@@ -236,7 +238,7 @@ def commit_candidate(
 def mark_failure(
     execution_id: int, body: StepRequest, session: SessionDep, labeler: LabelerDep, labeling: LabelingDep
 ) -> CurrentStep:
-    service.mark_failure(session, labeling, execution_id, body, labeler)
+    actions.mark_failure(session, labeling, execution_id, body, labeler)
     return _view(session, labeling, execution_id)
 
 
@@ -250,7 +252,7 @@ def undo(
     execution_id: int, session: SessionDep, labeler: LabelerDep, labeling: LabelingDep,
     body: VersionedBody | None = None,
 ) -> CurrentStep:
-    service.undo(session, labeling, execution_id, body or VersionedBody(), labeler)
+    actions.undo(session, labeling, execution_id, body or VersionedBody(), labeler)
     return _view(session, labeling, execution_id)
 
 
@@ -264,7 +266,7 @@ def skip(
     execution_id: int, session: SessionDep, labeler: LabelerDep, labeling: LabelingDep,
     body: VersionedBody | None = None,
 ) -> CurrentStep:
-    service.skip(session, labeling, execution_id, body or VersionedBody(), labeler)
+    actions.skip(session, labeling, execution_id, body or VersionedBody(), labeler)
     return _view(session, labeling, execution_id)
 
 
@@ -278,13 +280,13 @@ def resample(
     execution_id: int, session: SessionDep, labeler: LabelerDep, labeling: LabelingDep,
     body: ResampleRequest | None = None,
 ) -> CurrentStep:
-    service.resample(session, labeling, execution_id, body or ResampleRequest(), labeler)
+    actions.resample(session, labeling, execution_id, body or ResampleRequest(), labeler)
     return _view(session, labeling, execution_id)
 
 
 def _snapshot(labeling: LabelingContext, execution_id: int) -> dict[str, Any]:
     with labeling.session_factory() as session:
-        view = service.current_view(session, labeling, execution_id)
+        view = views.current_view(session, labeling, execution_id)
     view.pop("state")  # arrays: the page has them from GET current
     return json.loads(json.dumps(view, default=str))
 

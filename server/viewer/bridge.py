@@ -17,8 +17,9 @@ and animates it at real speed in the client's scene, interpolating between the s
 client's GUI gets a frame slider (scrub: pauses) and play/pause buttons, which the API drives too.
 
 The connection path is read from viser's websocket server (``_live_connections``, private in viser
-1.1.1); ``connection_path`` is the one place that does it and ``tests/server/test_viewer.py`` checks
-that it still works.
+1.1.1: its public API, ``ViserServer.get_clients()`` and ``ClientHandle``, says nothing of a client's
+websocket request); ``connection_path`` is the one place that does it and
+``tests/server/test_viewer.py`` checks that it still works.
 """
 
 from __future__ import annotations
@@ -37,8 +38,8 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from core.sim.state import RopeState
 from db.models import Execution, Step
-from server.labeling import service
-from server.labeling.tasks import task_info
+from server.labeling import views as labeling_views
+from server.labeling.task_info import task_info
 from server.settings import Settings
 from server.viewer import scene as draw
 
@@ -143,6 +144,11 @@ class ViewerBridge:
         with self._lock:
             self._views.pop(client.client_id, None)
 
+    def view(self, client_id: int) -> ClientView | None:
+        """What that client shows (None if it is not connected)."""
+        with self._lock:
+            return self._views.get(client_id)
+
     def clients(self) -> list[dict[str, Any]]:
         with self._lock:
             views = list(self._views.values())
@@ -225,9 +231,9 @@ class ViewerBridge:
     def play(self, *, execution_id: int, step: int, segment: str, client_id: int | None = None,
              view_key: str | None = None) -> int:
         """Animate a candidate's replay on the matching clients (by default: all showing the execution).
-        Returns the number of clients; HTTPException (404/409) if there is no replay."""
+        Returns the number of clients; ``server.labeling.errors`` NotFound / Conflict if there is no replay."""
         with self.session_factory() as session:
-            replay = service.replay(session, execution_id, step, segment)
+            replay = labeling_views.replay(session, execution_id, step, segment)
             task = session.scalar(select(Execution.task).where(Execution.id == execution_id))
         radius = task_info(task).rope.radius if task else 0.005
         views = self._targets(client_id=client_id, view_key=view_key,

@@ -23,7 +23,7 @@ from db.models import (
     Step,
     TrainedModel,
 )
-from server.jobs.kinds import start_seeds
+from server.jobs.auto_label_job import start_seeds
 from tests.server.conftest import ClientFactory, wait_for_job
 
 FINISHED = {"succeeded", "failed", "cancelled", "interrupted"}
@@ -83,10 +83,16 @@ def test_kinds_are_listed_and_bad_params_are_refused(make_client: ClientFactory)
                                               "model_from_job_id": train["id"]}, "after_job_id": train["id"]},
                            headers={"X-Knotlab-Labeler": "alice"})
     assert evaluate.status_code == 201 and evaluate.json()["params"]["states"] == "holdout"
-    # A seedless auto_label gets its seed when enqueued, so that a rerun labels the same starts.
+    # A seedless auto_label gets its seed when enqueued, so that a rerun labels the same starts; the search
+    # options not given are the task's, as `knotlab label --auto` has them.
     label = _submit(client, "auto_label", task="overhand", n=1)
     assert isinstance(label["params"]["seed"], int)
+    assert (label["params"]["max_simulations"], label["params"]["broaden"]) == (30, "")
     assert client.post(f"/api/jobs/{label['id']}/cancel", headers={"X-Knotlab-Labeler": "alice"}).status_code == 200
+    for params, expected in [({}, (20, "2,4")), ({"max_simulations": 7, "broaden": ""}, (7, ""))]:
+        eight = _submit(client, "auto_label", task="figure_eight", n=1, **params)
+        assert (eight["params"]["max_simulations"], eight["params"]["broaden"]) == expected, eight["params"]
+        assert client.post(f"/api/jobs/{eight['id']}/cancel", headers={"X-Knotlab-Labeler": "alice"}).status_code == 200
 
     # No labels: train fails with a clear message, and its evaluate job is cancelled.
     failed = wait_for_job(client, train["id"], FINISHED, timeout=60)
@@ -98,14 +104,41 @@ def test_kinds_are_listed_and_bad_params_are_refused(make_client: ClientFactory)
     assert missing_guide["message"] == "failed: JobError: guide model 99 not found", missing_guide
 
 
-def test_start_seeds_avoid_the_benchmark_sets() -> None:
+def test_start_seeds_are_those_of_knotlab_label_and_avoid_the_benchmark_sets() -> None:
     from core.benchmark.tasks import EVAL_SEED, HOLDOUT_SEED, SET_SIZE, draw_seeds
+    from core.learning.oracle import LABEL_SEED
 
-    seeds = start_seeds(3000, 50)
-    assert len(seeds) == len(set(seeds)) == 50 and all(0 <= s < 2**31 for s in seeds)
-    assert seeds[:10] == start_seeds(3000, 10)  # state i depends only on (seed, i)
+    seeds = start_seeds(LABEL_SEED, 50)
+    assert seeds == draw_seeds(LABEL_SEED, 50)  # execution i of `knotlab label --auto` starts from draw i
+    assert len(seeds) == len(set(seeds)) == 50 and all(0 <= s < 2**32 for s in seeds)
+    assert seeds[:10] == start_seeds(LABEL_SEED, 10)  # state i depends only on (seed, i)
     assert not set(seeds) & (set(draw_seeds(EVAL_SEED, SET_SIZE)) | set(draw_seeds(HOLDOUT_SEED, SET_SIZE)))
-    assert set(start_seeds(3001, 50)).isdisjoint(seeds)
+    assert set(start_seeds(LABEL_SEED + 1, 50)).isdisjoint(seeds)
+
+
+@pytest.mark.slow  # ~1 min: the library, then two short searches each way
+def test_auto_label_starts_where_knotlab_label_starts(make_client: ClientFactory, tiny_library_path: Path) -> None:
+    """With the same seed, the job's executions start from the seeds and states `knotlab label --auto`
+    (``core.learning.oracle.label_many``) starts from."""
+    from core.benchmark.evaluate import EpisodeConfig
+    from core.learning.oracle import OracleParams, label_many
+
+    seed, n = 4242, 2
+    cli = label_many(str(tiny_library_path), EpisodeConfig.for_task("overhand"), n=n, seed=seed,
+                     params=OracleParams(n_candidates=1, max_simulations=1), n_workers=1)
+    client = _app(make_client, tiny_library_path)
+    job = _submit(client, "auto_label", task="overhand", n=n, seed=seed, n_candidates=1, max_simulations=1,
+                  workers=1)
+    done = wait_for_job(client, job["id"], FINISHED, timeout=300)
+    assert done["status"] == "succeeded", (done["message"], done["error"])
+    with client.app.state.session_factory() as session:
+        executions = sorted(session.scalars(select(Execution).where(Execution.job_id == job["id"])),
+                            key=lambda e: e.id)
+        assert [e.seed for e in executions] == [r.seed for r in cli] == start_seeds(seed, n)
+        for execution, result in zip(executions, cli, strict=True):
+            run = result.run
+            start = run.steps[0].state_l13 if run.steps else run.failure_states[0].state_l13
+            assert np.array_equal(execution.initial_state, start)
 
 
 @pytest.mark.slow  # ~2 min: builds the library (~40 s), labels, trains, evaluates one episode, labels guided

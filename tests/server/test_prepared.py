@@ -22,7 +22,7 @@ from db.models import Candidate, Step
 from db.session import create_db_engine, create_session_factory
 from server.labeling.prepared import Preparer, start_key, step_key
 from server.labeling.simulator import SimulationService
-from server.labeling.tasks import task_info
+from server.labeling.task_info import task_info
 from tests.server.conftest import ClientFactory, labeling_settings, wait_for_candidates
 from tests.tiny_library import SEGMENTS
 

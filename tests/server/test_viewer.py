@@ -23,14 +23,14 @@ ALICE = {"X-Knotlab-Labeler": "alice"}
 
 
 def camera_message() -> bytes:
-    """What a browser's viser client sends first (viser counts a client as connected after it)."""
+    """What a browser's viser client sends first (viser counts a client as connected after it): the
+    ``ViewerCameraMessage`` of viser's wire protocol (its client's ``src/WebsocketMessages.ts``), msgpack."""
     import msgspec.msgpack
-    from viser import _messages
 
-    message = _messages.ViewerCameraMessage(
-        wxyz=(1.0, 0.0, 0.0, 0.0), position=(0.0, -1.0, 1.0), fov=1.0, near=0.01, far=100.0, image_height=480,
-        image_width=640, look_at=(0.0, 0.0, 0.0), up_direction=(0.0, 0.0, 1.0))
-    return msgspec.msgpack.encode(message.as_serializable_dict())
+    message = {"type": "ViewerCameraMessage", "wxyz": (1.0, 0.0, 0.0, 0.0), "position": (0.0, -1.0, 1.0), "fov": 1.0,
+               "near": 0.01, "far": 100.0, "image_height": 480, "image_width": 640, "look_at": (0.0, 0.0, 0.0),
+               "up_direction": (0.0, 0.0, 1.0)}
+    return msgspec.msgpack.encode(message)
 
 
 def _fake_replay(db_url: str, execution_id: int) -> None:
@@ -88,7 +88,8 @@ def test_viewer_bind_proxy_and_play(make_client: ClientFactory, tiny_library: Pa
         played = client.post("/api/viewer/play", json={"execution_id": eid, "step": 0, "segment": SEGMENTS[0],
                                                         "view_key": "tab1"})
         assert played.status_code == 200 and played.json() == {"n_clients": 1}
-        view = bridge._views[client_id]
+        view = bridge.view(client_id)
+        assert view is not None
         assert {"rope", "grippers"} <= set(view.player.handles) and "slider" in view.gui
         time.sleep(0.6)  # the 0.4 s replay plays at real speed to its end
         assert not view.player.playing and view.player.t == view.player.duration

@@ -1,0 +1,261 @@
+"""The ``auto_label`` job: executions labelled by the simulator-search oracle (``core.learning.oracle``),
+stored as oracle labels, one transaction per execution (a cancelled or interrupted job keeps what it
+labelled).
+
+Its perturbed starts are those of ``knotlab label --auto`` with the same seed: execution i starts
+from the draw ``core.benchmark.tasks.draw_seeds(seed, n)[i]`` through ``core.learning.oracle.start_state``
+(as ``core.learning.oracle.label_many``), and that draw seed is the execution's ``seed``. Each
+completed execution may trigger automatic retraining (``server.jobs.retrain``).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from sqlalchemy import func, select
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from db.base import utcnow
+from db.models import (
+    Candidate,
+    CandidateStatus,
+    Execution,
+    ExecutionSource,
+    ExecutionStatus,
+    FailureState,
+    Labeler,
+    Step,
+)
+from server.jobs.common import ORACLE_LABELER, JobError, job_library, qmodel_json, trained_model
+from server.jobs.params import AutoLabelParams
+from server.jobs.pool import checked_transition, cpu_count, pool_map
+from server.jobs.progress import ProgressReporter
+from server.labeling.libraries import LoadedLibrary
+
+if TYPE_CHECKING:
+    from core.benchmark.evaluate import EpisodeConfig
+    from core.learning.oracle import OracleParams, OracleResult
+
+log = logging.getLogger(__name__)
+
+
+def start_seeds(seed: int, n: int) -> list[int]:
+    """The draw seeds of executions 0..n-1 from ``seed``: those of ``knotlab label --auto --seed``
+    (``core.learning.oracle.label_many``); execution i depends only on (seed, i)."""
+    from core.benchmark.tasks import draw_seeds
+
+    return draw_seeds(seed, n)
+
+
+@dataclass(frozen=True, eq=False)
+class _Labelled:
+    """One oracle execution with the states the oracle's result leaves out."""
+
+    k: int
+    seed: int | None
+    start_l13: np.ndarray
+    start_cloud_n3: np.ndarray
+    result: OracleResult
+    final_l13: np.ndarray | None  # after the last action (None if no path was found)
+    final_cloud_n3: np.ndarray | None
+
+
+_ORACLE: Any = None  # (Oracle, start states) of this process
+
+
+def _init_oracle(library_path: str, config: EpisodeConfig, oracle_params: OracleParams, start_segment: str | None,
+                 check: Callable[[], None] | None = None) -> None:
+    global _ORACLE
+    from core.demos.library import read_library
+    from core.learning.oracle import Oracle
+    from core.sim.state import RopeState
+
+    library = read_library(library_path)
+    transition = checked_transition(config.mdp, check) if check is not None else None
+    oracle = Oracle(library, config=config, params=oracle_params, transition=transition,
+                    parallel_registration=check is not None)
+    link = config.mdp.rope.link_length
+    starts = [RopeState.from_array(s.rope_state_l13, link_length=link) for s in library
+              if (s.name == start_segment if start_segment is not None else s.kind == "demo" and s.step == 0)]
+    if not starts and start_segment is not None:
+        raise JobError(f"the library {library_path} has no segment {start_segment!r}")
+    if not starts:
+        raise JobError(f"the library {library_path} has no step-0 demonstrations to start from")
+    _ORACLE = (oracle, starts)
+
+
+def _label_one(item: tuple[int, int | None]) -> _Labelled:
+    """Label execution ``k`` from the start drawn with ``seed`` (None: library start k, in turn; a
+    ``start_segment`` is the only library start)."""
+    from core.benchmark.mdp import observe
+    from core.learning.oracle import start_state
+    from core.sim.state import RopeState
+
+    k, seed = item
+    oracle, starts = _ORACLE
+    start = starts[k % len(starts)] if seed is None else start_state(oracle, starts, seed)
+    result = oracle.label(start, execution_id=k, seed=seed)
+    final_l13 = final_cloud = None
+    if result.found:
+        last = result.run.steps[-1]
+        state = RopeState.from_array(last.state_l13, link_length=oracle.config.mdp.rope.link_length)
+        # A cache hit: the oracle just simulated it.
+        outcome = oracle.cache.get(state, last.cloud_n3, oracle.library.index(last.action))
+        final_l13, final_cloud = outcome.next_state.to_array(), outcome.next_cloud_n3
+    return _Labelled(k, seed, start.to_array(), observe(start, oracle.config.mdp), result, final_l13, final_cloud)
+
+
+def _close_oracle() -> None:
+    global _ORACLE
+    if _ORACLE is not None:
+        _ORACLE[0].close()
+        _ORACLE = None
+
+
+def _oracle_labeler(session: Session) -> Labeler:
+    row = session.scalar(select(Labeler).where(Labeler.name == ORACLE_LABELER))
+    if row is None:
+        session.add(Labeler(name=ORACLE_LABELER, display_name="automatic labeler (oracle)"))
+        try:
+            session.commit()
+        except IntegrityError:
+            session.rollback()
+        row = session.scalars(select(Labeler).where(Labeler.name == ORACLE_LABELER)).one()
+    return row
+
+
+def _write_execution(session: Session, item: _Labelled, *, task: str, goal: str, step_limit: int, library_id: int,
+                     labeler_id: int, job_id: int) -> Execution:
+    run = item.result.run
+    now = utcnow()
+    execution = Execution(task=task, seed=item.seed, library_id=library_id, initial_state=item.start_l13,
+                          source=ExecutionSource.ORACLE, step_limit=step_limit, labeler_id=labeler_id,
+                          job_id=job_id, finished_at=now)
+    steps: list[Step] = []
+    for index, labelled in enumerate(run.steps):
+        step = Step(index=index, state=labelled.state_l13, cloud_xyz=labelled.cloud_n3, action=labelled.action,
+                    result_is_knot=labelled.knot_after, labeler_id=labeler_id, committed_at=now)
+        seen: set[str] = set()
+        for record in labelled.candidates:
+            if record.segment in seen:
+                continue
+            seen.add(record.segment)
+            step.candidates.append(Candidate(
+                rank=record.rank, segment_name=record.segment, registration_cost=record.registration_cost,
+                sim_status=CandidateStatus(record.sim_status), knot_type=record.knot_type or None,
+                n_crossings=None if record.n_crossings < 0 else record.n_crossings,
+                failure_cause=record.failure_cause or None))
+        steps.append(step)
+    for i, step in enumerate(steps):
+        outcome = steps[i + 1].state if i + 1 < len(steps) else item.final_l13
+        for c in step.candidates:
+            if c.segment_name == step.action and outcome is not None:
+                c.outcome_state = outcome
+    if item.result.found:
+        assert item.final_l13 is not None and item.final_cloud_n3 is not None
+        # As in the labeling flow, the state the last action reached is an uncommitted last step.
+        steps.append(Step(index=len(steps), state=item.final_l13, cloud_xyz=item.final_cloud_n3))
+        execution.status = ExecutionStatus.COMPLETE
+        execution.knot_type = goal
+    else:
+        steps.append(Step(index=0, state=item.start_l13, cloud_xyz=item.start_cloud_n3))
+        execution.status = ExecutionStatus.FAILED
+        execution.failure_cause = (f"the oracle found no way to the {goal} knot within {step_limit} actions "
+                                   f"({item.result.n_simulations} simulations)")
+    execution.steps = steps
+    session.add(execution)
+    session.flush()
+    by_state = {step.state.tobytes(): step for step in steps}
+    for f in run.failure_states:
+        at = by_state.get(np.asarray(f.state_l13, np.float64).tobytes())
+        session.add(FailureState(task=task, execution_id=execution.id, step_id=at.id if at is not None else None,
+                                 state=f.state_l13, cloud_xyz=f.cloud_n3, labeler_id=labeler_id))
+    return execution
+
+
+def _retrain_every_n() -> int:
+    from server.settings import settings_from_env
+
+    try:
+        return settings_from_env().retrain_every_n_executions
+    except ValueError:
+        return 0
+
+
+def _guide_qmodel_json(session: Session, model_id: int | None, *, task: str, library: LoadedLibrary) -> str:
+    """The QModel JSON of trained model ``model_id`` ("" for None), checked against the labelling's task
+    and library (its features are per library segment)."""
+    if model_id is None:
+        return ""
+    row = trained_model(session, model_id, task=task, role="guide model")
+    if row.library_id != library.row_id:
+        raise JobError(f"guide model {model_id} was trained on another library, not {library.name} "
+                       "(the one this job labels with)")
+    return qmodel_json(row)
+
+
+def auto_label(params: dict[str, Any], progress: ProgressReporter) -> dict[str, Any]:
+    """Labels executions with the simulator-search oracle and stores them as oracle labels."""
+    from core.benchmark.evaluate import EpisodeConfig
+    from server.jobs.retrain import on_execution_completed
+
+    p = AutoLabelParams.model_validate(params)
+    config = EpisodeConfig.for_task(p.task)
+    with progress.session_factory() as session:
+        lib = job_library(session, p.task)
+        labeler_id = _oracle_labeler(session).id
+        oracle_params = p.oracle_params(_guide_qmodel_json(session, p.guide_model_id, task=p.task, library=lib))
+    if p.start_segment is not None and p.start_segment not in lib.library.names:
+        raise JobError(f"the library {lib.name} has no segment {p.start_segment!r}")
+    seeds: list[int | None] = [*start_seeds(p.seed, p.n)] if p.start == "perturbed" else [None] * p.n
+    items = list(enumerate(seeds))
+    every_n = _retrain_every_n()
+    counts = {"complete": 0, "failed": 0, "steps": 0, "failure_states": 0, "simulations": 0}
+    execution_ids: list[int] = []
+
+    def store(_: int, item: _Labelled) -> None:
+        with progress.session_factory() as session:
+            execution = _write_execution(session, item, task=p.task, goal=config.goal, step_limit=config.max_actions,
+                                         library_id=lib.row_id, labeler_id=labeler_id, job_id=progress.job_id)
+            session.commit()
+            execution_ids.append(execution.id)
+            complete = execution.status == ExecutionStatus.COMPLETE
+        counts["complete" if complete else "failed"] += 1
+        counts["steps"] += len(item.result.run.steps)
+        counts["failure_states"] += len(item.result.run.failure_states)
+        counts["simulations"] += item.result.n_simulations
+        done = counts["complete"] + counts["failed"]
+        if complete:
+            try:
+                on_execution_completed(progress.session_factory, task=p.task, every_n=every_n)
+            except Exception:  # noqa: BLE001 - the label is saved; retraining is best effort
+                log.exception("the retraining hook failed after execution %s completed", execution_ids[-1])
+        progress(done / p.n, f"{done}/{p.n} executions labelled, {counts['complete']} reached the knot")
+
+    workers = min(p.workers or cpu_count(), p.n)
+    progress(0.0, f"labelling {p.n} {p.task} executions ({workers} processes)")
+    if workers <= 1:
+        _init_oracle(str(lib.path), config, oracle_params, p.start_segment, progress.check_cancelled)
+        try:
+            for item in items:
+                store(item[0], _label_one(item))
+        finally:
+            _close_oracle()
+    else:
+        pool_map(n_workers=workers, initializer=_init_oracle,
+                 initargs=(str(lib.path), config, oracle_params, p.start_segment), fn=_label_one,
+                 items=items, on_result=store, progress=progress)
+    with progress.session_factory() as session:
+        n_oracle = session.scalar(select(func.count()).select_from(Execution).where(
+            Execution.task == p.task, Execution.source == ExecutionSource.ORACLE,
+            Execution.status == ExecutionStatus.COMPLETE)) or 0
+    return {"n": p.n, "seed": p.seed, "library": lib.name, "guide_model_id": p.guide_model_id,
+            "execution_ids": sorted(execution_ids), **counts, "oracle_complete_total": int(n_oracle)}
+
+
+__all__ = ["auto_label", "start_seeds"]

@@ -1,0 +1,158 @@
+"""The parameters of the learning job kinds (``train``, ``evaluate``, ``auto_label``), as pydantic models.
+
+``POST /api/jobs`` validates a job's params with these and stores them normalised (defaults filled
+in), so that a stored job says exactly what it ran with. ``auto_label`` defaults to what
+``knotlab label --auto`` does: a task's own search budget and broadening
+(``core.learning.oracle.TASK_ORACLE_DEFAULTS``) unless given.
+"""
+
+from __future__ import annotations
+
+import secrets
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from core.learning.features import FeatureSetName
+
+
+def _check_task(task: str) -> str:
+    from core.benchmark.tasks import TASKS
+
+    if task not in TASKS:
+        raise ValueError(f"unknown task {task!r}; known: {sorted(TASKS)}")
+    return task
+
+
+class TrainParams(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    task: str = Field(description="Train on the complete executions of this task.")
+    features: FeatureSetName = "bias_cost"
+    C: float = Field(100.0, gt=0, description="Weight of the margin slacks.")
+    D: float = Field(1.0, ge=0, description="Weight of the Bellman residuals.")
+    source: Literal["all", "human", "oracle"] = Field("all", description="Whose labels to train on.")
+    subset_size: int | None = Field(None, ge=1, description="Train on a random subset of this many executions.")
+    subset_seed: int = Field(0, ge=0)
+    n_landmarks: int = Field(70, ge=1, le=1000, description="Landmark states (landmark feature sets only).")
+    landmark_seed: int = Field(0, ge=0)
+
+    @field_validator("task")
+    @classmethod
+    def _known_task(cls, task: str) -> str:
+        return _check_task(task)
+
+
+class EvaluateParams(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    task: str
+    policy: Literal["nn", "reactive", "lookahead"] = "reactive"
+    model_id: int | None = Field(None, ge=1, description="The trained model (reactive, lookahead).")
+    model_from_job_id: int | None = Field(
+        None, ge=1, description="Evaluate the model this train job produced (instead of model_id)."
+    )
+    states: str = Field(
+        "holdout",
+        pattern=r"^(eval|holdout|seed:[0-9]{1,10})$",
+        description="The shipped eval or holdout split (first n states), or n states drawn with seed S (seed:S).",
+    )
+    n: int = Field(20, ge=1, le=100)
+    width: int = Field(3, ge=1, le=10, description="Lookahead beam width.")
+    depth: int = Field(3, ge=1, le=10, description="Lookahead depth.")
+    workers: int | None = Field(None, ge=1, le=64, description="Episode processes (default: all cores).")
+
+    @field_validator("task")
+    @classmethod
+    def _known_task(cls, task: str) -> str:
+        return _check_task(task)
+
+    @model_validator(mode="after")
+    def _one_model(self) -> EvaluateParams:
+        if self.model_id is not None and self.model_from_job_id is not None:
+            raise ValueError("give model_id or model_from_job_id, not both")
+        return self
+
+
+def _fresh_seed() -> int:
+    from core.benchmark.tasks import EVAL_SEED, HOLDOUT_SEED
+
+    while True:
+        seed = secrets.randbelow(2**31)
+        if seed not in (EVAL_SEED, HOLDOUT_SEED):
+            return seed
+
+
+class AutoLabelParams(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    task: str
+    n: int = Field(ge=1, le=200, description="Executions to label.")
+    # Filled in when the job is enqueued, so that a rerun labels the same starts.
+    seed: int = Field(
+        default_factory=_fresh_seed,
+        ge=0,
+        lt=2**31,
+        description="Seed of the perturbed starts, as `knotlab label --auto --seed` (default: a fresh one); "
+        "never the eval/holdout seeds.",
+    )
+    start: Literal["perturbed", "library"] = Field(
+        "perturbed",
+        description="perturbed: benchmark-style perturbations of library starts; library: the library's "
+        "step-0 start states themselves, in turn.",
+    )
+    start_segment: str | None = Field(
+        None,
+        max_length=128,
+        description="Start from this library segment's start state (perturbed or as is) rather than the "
+        "step-0 demonstrations' ones.",
+    )
+    n_candidates: int = Field(8, ge=1, le=100)
+    max_simulations: int | None = Field(
+        None, ge=1, le=1000, description="Simulations per execution's search (default: the task's, as "
+        "`knotlab label --auto`; overhand 30, figure_eight 20).")
+    broaden: str | None = Field(
+        None, pattern=r"^(\d{1,3}(,\d{1,3}){0,3})?$",
+        description="Narrower search passes first, e.g. 2,4 candidates per state (iterative broadening; helps the "
+        "figure-eight); empty: one pass (default: the task's, as `knotlab label --auto`; figure_eight 2,4).")
+    guide_model_id: int | None = Field(
+        None, ge=1, description="Order each state's candidates by the Q-values of this trained model (of the "
+        "task and library being labelled, e.g. trained on earlier labels); default: registration cost.")
+    workers: int | None = Field(None, ge=1, le=64, description="Labelling processes (default: all cores).")
+
+    def oracle_params(self, guide: str = "") -> Any:
+        """The ``core.learning.oracle.OracleParams`` of this job (``guide``: a QModel's JSON)."""
+        from core.learning.oracle import OracleParams
+
+        assert self.max_simulations is not None and self.broaden is not None  # filled in by validation
+        return OracleParams(n_candidates=self.n_candidates, max_simulations=self.max_simulations,
+                            broaden=OracleParams.parse_broaden(self.broaden), guide=guide)
+
+    @field_validator("task")
+    @classmethod
+    def _known_task(cls, task: str) -> str:
+        return _check_task(task)
+
+    @field_validator("seed")
+    @classmethod
+    def _not_a_benchmark_seed(cls, seed: int) -> int:
+        from core.benchmark.tasks import EVAL_SEED, HOLDOUT_SEED
+
+        if seed in (EVAL_SEED, HOLDOUT_SEED):
+            raise ValueError(f"seeds {EVAL_SEED} and {HOLDOUT_SEED} draw the evaluation and holdout states")
+        return seed
+
+    @model_validator(mode="after")
+    def _task_defaults_and_valid_search(self) -> AutoLabelParams:
+        from core.learning.oracle import TASK_ORACLE_DEFAULTS
+
+        default = TASK_ORACLE_DEFAULTS.get(self.task)
+        if self.max_simulations is None:
+            self.max_simulations = default.max_simulations if default is not None else 30
+        if self.broaden is None:
+            self.broaden = default.broaden if default is not None else ""
+        self.oracle_params()  # ValueError (-> 422) on a broadening that does not grow to n_candidates
+        return self
+
+
+__all__ = ["AutoLabelParams", "EvaluateParams", "FeatureSetName", "TrainParams"]
