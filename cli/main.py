@@ -11,7 +11,9 @@ import importlib
 import os
 import sys
 
-COMMAND_MODULES = ["cli.serve", "cli.export", "cli.learning", "cli.library", "cli.tasks"]
+COMMAND_MODULES = [
+    "cli.serve", "cli.export", "cli.label", "cli.train", "cli.evaluate", "cli.report", "cli.library", "cli.state_sets",
+]
 
 
 class CliError(Exception):

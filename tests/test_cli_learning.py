@@ -8,8 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from cli.learning import _cached_evaluation, _plots, eval_path, render_report
 from cli.main import main
+from cli.report import cached_evaluation, eval_path, render_report
+from cli.report_plots import plot_tables
 from core.benchmark.evaluate import EpisodeResult, EvaluationResult, read_result, write_result
 
 
@@ -37,7 +38,7 @@ def test_report_tables_numbers_and_provenance(tmp_path: Path) -> None:
     assert "2.00 actions per success" in md and "model `runs/overhand/models/m.json`" in md
     assert "knotlab report --task overhand" in md and "Git revision abc123" in md and "labels `l.h5`" in md
     assert "C=100, D=1 are the paper's values" in md
-    _plots(tmp_path, ["overhand"], table1, table2, {"overhand": 91})
+    plot_tables(tmp_path, ["overhand"], table1, table2, {"overhand": 91})
     assert (tmp_path / "table1.png").stat().st_size > 1000 and (tmp_path / "table2.png").stat().st_size > 1000
 
 
@@ -59,21 +60,21 @@ def test_an_evaluation_is_cut_from_a_larger_one_or_extends_a_smaller_one(tmp_pat
         return result
 
     states = ["s0", "s1", "s2", "s3", "s4", "s5"]
-    _cached_evaluation(big, states[:4], [0, 1, 2, 3], evaluate_states)
+    cached_evaluation(big, states[:4], [0, 1, 2, 3], evaluate_states)
     assert not calls  # exists
     small_path = eval_path(tmp_path, "reactive", "bias_cost_C100_D1.json", 2)
-    _cached_evaluation(small_path, states[:2], [0, 1], evaluate_states)
+    cached_evaluation(small_path, states[:2], [0, 1], evaluate_states)
     small = read_result(small_path)
     assert not calls and [e.index for e in small.episodes] == [0, 1] and small.summary.successes == 1
     assert small.extra["first_episodes_of"] == big.name and small.wall_seconds == 6.0
     larger_path = eval_path(tmp_path, "reactive", "bias_cost_C100_D1.json", 6)
-    _cached_evaluation(larger_path, states, list(range(6)), evaluate_states)
+    cached_evaluation(larger_path, states, list(range(6)), evaluate_states)
     larger = read_result(larger_path)
     assert calls == [[4, 5]]  # only the states the 4-state run did not cover
     assert [e.index for e in larger.episodes] == list(range(6)) and larger.summary.successes == 5
     assert larger.extra["extends"] == big.name and sorted(p.name for p in big.parent.iterdir()) == sorted(
         [big.name, small_path.name, larger_path.name])  # the partial file is gone
-    _cached_evaluation(eval_path(tmp_path, "nn", None, 2), states[:2], [0, 1], evaluate_states)
+    cached_evaluation(eval_path(tmp_path, "nn", None, 2), states[:2], [0, 1], evaluate_states)
     assert calls[-1] == [0, 1]  # another row: evaluated afresh
 
 
@@ -122,18 +123,18 @@ def test_label_resumes_the_same_executions_and_refuses_another_seed(
 
 
 def test_a_cached_model_fitted_to_other_labels_is_refused(tmp_path: Path) -> None:
-    from cli.learning import _trained_on
     from cli.main import CliError
+    from cli.report import trained_on
     from core.learning.labels import LabelSet
 
     model = tmp_path / "models" / "bias_cost_C100_D1.json"
-    assert not _trained_on(model, LabelSet(()))
+    assert not trained_on(model, LabelSet(()))
     model.parent.mkdir()
     model.write_text(json.dumps({"provenance": {"n_runs": 0, "n_steps": 0, "n_failure_states": 0}}))
-    assert _trained_on(model, LabelSet(()))
+    assert trained_on(model, LabelSet(()))
     model.write_text(json.dumps({"provenance": {"n_runs": 19, "n_steps": 67, "n_failure_states": 45}}))
     with pytest.raises(CliError, match="fitted to 19 executions, the labels now hold 0"):
-        _trained_on(model, LabelSet(()))
+        trained_on(model, LabelSet(()))
 
 
 def test_label_guide_must_be_a_q_model_of_the_library(

@@ -1,4 +1,4 @@
-"""``knotlab tasks build|info``: benchmark initial-state sets (DESIGN §8)."""
+"""``knotlab tasks build|info``: the benchmark initial-state sets of a task (DESIGN §8), as HDF5 files."""
 
 from __future__ import annotations
 

@@ -1,0 +1,147 @@
+"""``knotlab eval`` (a policy on a benchmark split, per-episode results as JSON) and ``knotlab tune``
+(C and D chosen on the holdout split only: it never reads the evaluation split)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from cli import common
+from cli.main import CliError
+from cli.train import train_model_file
+
+
+def resolve_states(task: str, which: str, n: int | None, library_path: str) -> tuple[list[Any], list[int], str]:
+    """States, their indices in the set, and a name: ``eval`` / ``holdout`` (shipped) or ``seed:S``."""
+    from core.benchmark.tasks import build_state_set, load_states
+
+    if which.startswith("seed:"):
+        try:
+            seed = int(which.split(":", 1)[1])
+        except ValueError:
+            raise CliError(f"--states seed:S needs an integer seed, got {which!r}") from None
+        from core.demos.library import read_library
+
+        count = n or 10
+        states = build_state_set(task, seed, count, library=read_library(library_path), name=which, progress=True)
+        return list(states.states), list(range(count)), which
+    if which not in ("eval", "holdout"):
+        raise CliError(f"--states must be eval, holdout or seed:S, got {which!r}")
+    try:
+        state_set = load_states(task, which)
+    except FileNotFoundError as error:
+        raise CliError(str(error)) from None
+    count = len(state_set) if n is None else min(n, len(state_set))
+    return list(state_set.states[:count]), list(range(count)), which
+
+
+def evaluate_to_file(task: str, kind: str, library_path: str, model_path: str | None, states: list[Any],
+                     indices: list[int], states_name: str, out: Path, *, width: int, depth: int, workers: int) -> Any:
+    """Evaluate a policy (``kind``; ``model_path`` unless nn) from ``states``; write the results to ``out``."""
+    from core.benchmark.evaluate import (
+        EpisodeConfig,
+        LocalProcessExecutor,
+        PolicySpec,
+        SerialExecutor,
+        evaluate,
+        write_result,
+    )
+
+    model_json = None
+    if kind != "nn":
+        if model_path is None:
+            raise CliError(f"policy {kind} needs --model")
+        if not Path(model_path).is_file():
+            raise CliError(f"no model file at {model_path}")
+        model_json = Path(model_path).read_text(encoding="utf-8")
+    spec = PolicySpec(kind, library_path, model_json, width=width, depth=depth)  # type: ignore[arg-type]
+    executor = SerialExecutor() if workers <= 1 else LocalProcessExecutor(workers)
+    bar = common.progress_bar(len(states), f"{spec.label} {task} {states_name}", "episode")
+    wins = [0]
+
+    def progress(result: Any) -> None:
+        wins[0] += int(result.success)
+        bar.update(1)
+        bar.set_postfix(success=f"{wins[0]}/{bar.n}")
+
+    try:
+        result = evaluate(spec, states, config=EpisodeConfig.for_task(task), executor=executor, progress=progress,
+                          indices=indices, states_name=states_name, model_path=model_path)
+    finally:
+        bar.close()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    write_result(result, out)
+    print(f"{spec.label} on {task} {states_name} ({len(states)} episodes): {result.summary}; "
+          f"failures {result.failure_counts()}; {result.wall_seconds:.0f} s wall -> {out}")
+    return result
+
+
+def run_eval(args: argparse.Namespace) -> int:
+    task = common.task_spec(args.task).name
+    library = common.library_path(args)
+    states, indices, name = resolve_states(task, args.states, args.n, library)
+    evaluate_to_file(task, args.policy, library, args.model, states, indices, name, Path(args.json),
+              width=args.width, depth=args.depth, workers=common.workers(args))
+    return 0
+
+
+def _grid(text: str) -> list[float]:
+    try:
+        return [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise CliError(f"bad grid {text!r}: comma-separated numbers expected") from None
+
+
+def run_tune(args: argparse.Namespace) -> int:
+    task = common.task_spec(args.task).name
+    library = common.library_path(args)
+    states, indices, _ = resolve_states(task, "holdout", args.n, library)  # never the evaluation split
+    rows = []
+    for C in _grid(args.C_grid):
+        for D in _grid(args.D_grid):
+            model = common.run_dir(args) / "models" / common.model_file_name(args.features, C, D)
+            if not model.exists():
+                train_model_file(task, library, common.labels_path(args), args.features, C, D, model, quiet=True)
+            label = args.policy if args.policy != "lookahead" else f"lookahead_w{args.width}_d{args.depth}"
+            out = common.run_dir(args) / "tune" / f"{label}_{model.stem}_holdout{len(states)}.json"
+            result = evaluate_to_file(task, args.policy, library, str(model), states, indices, "holdout", out,
+                               width=args.width, depth=args.depth, workers=common.workers(args))
+            rows.append({"C": C, "D": D, "model": str(model), "result": str(out), **result.summary.to_dict()})
+    best = max(rows, key=lambda r: (r["rate"], -abs(r["C"] - 100), -r["D"]))  # ties: near paper's C, smaller D
+    label = args.policy if args.policy != "lookahead" else f"lookahead_w{args.width}_d{args.depth}"
+    out = Path(args.out) if args.out else common.run_dir(args) / f"tune_{label}_{args.features}.json"
+    out.write_text(json.dumps({"task": task, "policy": args.policy, "features": args.features, "width": args.width,
+                               "depth": args.depth, "states": "holdout", "n": len(states), "grid": rows,
+                               "best": best}, indent=1) + "\n")
+    for r in rows:
+        print(f"C={r['C']:g} D={r['D']:g}: {100 * r['rate']:.1f}% [{100 * r['low']:.1f}, {100 * r['high']:.1f}]")
+    print(f"best on holdout: C={best['C']:g}, D={best['D']:g} -> {out}")
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("eval", help="run a policy on a benchmark split")
+    common.add_options(p)
+    p.add_argument("--policy", choices=["nn", "reactive", "lookahead"], required=True)
+    p.add_argument("--model", help="model JSON (reactive, lookahead)")
+    p.add_argument("--width", type=int, default=3)
+    p.add_argument("--depth", type=int, default=3)
+    p.add_argument("--states", default="eval", help="eval, holdout or seed:S")
+    p.add_argument("--n", type=int, help="first N states only")
+    p.add_argument("--json", required=True, help="where to write the per-episode results")
+    p.set_defaults(func=run_eval)
+
+    p = subparsers.add_parser("tune", help="choose C and D on the holdout split")
+    common.add_options(p)
+    p.add_argument("--policy", choices=["reactive", "lookahead"], default="reactive")
+    p.add_argument("--features", default="bias_cost")
+    p.add_argument("--width", type=int, default=3)
+    p.add_argument("--depth", type=int, default=3)
+    p.add_argument("--C-grid", default="1,10,100,1000")
+    p.add_argument("--D-grid", default="1,10,100")
+    p.add_argument("--labels")
+    p.add_argument("--n", type=int, help="first N holdout states only")
+    p.add_argument("--out")
+    p.set_defaults(func=run_tune)
