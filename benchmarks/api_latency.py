@@ -1,6 +1,6 @@
 """Labeling latency: start an execution -> first candidate simulated -> all top-N simulated.
 
-    python benchmarks/labeling_latency.py LIBRARY.h5 [--count 10] [--workers 2] [--mode perturbed]
+    python benchmarks/api_latency.py LIBRARY.h5 [--count 10] [--workers 2] [--mode perturbed]
 
 Runs the real app (TestClient, temporary SQLite file, the simulation pool of ``--workers``
 processes, started cold) and prints the wall times measured through the API. Its starts name a

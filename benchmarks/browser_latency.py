@@ -2,8 +2,8 @@
 candidate playable (simulated, its replay loaded and playing), and to all 10 candidates simulated.
 Target on the development machine: <= 2 s and <= 6 s.
 
-    python benchmarks/label_latency.py                 # a 12-segment library made from the scripted overhand
-    python benchmarks/label_latency.py --library core/data/overhand_library.h5 --runs 3
+    python benchmarks/browser_latency.py                 # a 12-segment library made from the scripted overhand
+    python benchmarks/browser_latency.py --library core/data/overhand_library.h5 --runs 3
 
 The server is a real uvicorn process (temporary SQLite file), the browser Debian's headless chromium.
 Each run starts a new execution from a library start state. The first run is reported separately
