@@ -1,4 +1,5 @@
-"""Lint and types are part of the test command: ruff over the repository, mypy over core/."""
+"""Lint and types are part of the test command: ruff over the repository, mypy over core/, server/, db/ and
+cli/ (pyproject.toml's [tool.mypy] files)."""
 
 import subprocess
 import sys
@@ -16,6 +17,6 @@ def test_ruff_is_clean():
     assert result.returncode == 0, result.stdout + result.stderr
 
 
-def test_mypy_core_is_clean():
-    result = _run("mypy", "core")
+def test_mypy_is_clean():
+    result = _run("mypy")  # the files pyproject.toml names
     assert result.returncode == 0, result.stdout + result.stderr

@@ -44,7 +44,7 @@ def label() -> FileResponse:
 
 
 class _RevalidatedStatic(StaticFiles):
-    async def get_response(self, path, scope):  # type: ignore[no-untyped-def]
+    async def get_response(self, path, scope):
         response = await super().get_response(path, scope)
         response.headers.setdefault("Cache-Control", "no-cache")
         return response
