@@ -251,7 +251,7 @@ def start_state(oracle: Oracle, starts: list[RopeState], draw_seed: int) -> Rope
 
     rng = np.random.default_rng(draw_seed)
     src = starts[int(rng.integers(len(starts)))]
-    world = oracle.transition._get_world()
+    world = oracle.transition.world()
     return perturb(src, rng, world)
 
 
