@@ -256,7 +256,7 @@ def start_state(oracle: Oracle | Expert, starts: list[RopeState], draw_seed: int
 
     rng = np.random.default_rng(draw_seed)
     src = starts[int(rng.integers(len(starts)))]
-    world = oracle.transition._get_world()
+    world = oracle.transition.world()
     return perturb(src, rng, world)
 
 

@@ -1,4 +1,4 @@
-"""``knotlab tasks build|info``: benchmark initial-state sets (docs/design.md §8)."""
+"""``knotlab tasks build|info``: the benchmark initial-state sets of a task (docs/design.md §8), as HDF5 files."""
 
 from __future__ import annotations
 
