@@ -35,8 +35,6 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=20, help="executions FIRST..FIRST+N-1 of the labelling starts")
     ap.add_argument("--first", type=int, default=0, help="first execution (e.g. 130: starts no label file has)")
     ap.add_argument("--guide", help="QModel JSON ordering the candidates by Q (default: registration cost)")
-    ap.add_argument("--guide-picks", choices=["order", "set"], default="order",
-                    help="order: candidates in the guide's Q order; set: its top ones in registration-cost order")
     ap.add_argument("--max-simulations", type=int, default=30)
     ap.add_argument("--n-candidates", type=int, default=8)
     ap.add_argument("--broaden", default="", help="as in knotlab label, e.g. 2,4")
@@ -48,7 +46,7 @@ def main() -> None:
         raise SystemExit(f"--budgets must lie in 1..{args.max_simulations} (--max-simulations)")
     params = OracleParams(n_candidates=args.n_candidates, max_simulations=args.max_simulations,
                           broaden=OracleParams.parse_broaden(args.broaden),
-                          guide=Path(args.guide).read_text() if args.guide else "", guide_picks=args.guide_picks)
+                          guide=Path(args.guide).read_text() if args.guide else "")
     bar = tqdm(total=args.n, desc=f"oracle {args.task}", unit="execution", dynamic_ncols=True)
 
     def advance(_result: OracleResult) -> None:

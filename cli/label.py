@@ -1,9 +1,12 @@
-"""``knotlab label --auto``: executions labelled by the simulator-search oracle, written as a labels HDF5
-(the app's export layout, default ``runs/<task>/labels.h5``), saved every minute; ``--resume``
-continues an interrupted or shorter run of the same starts and search.
+"""``knotlab label --auto``: executions labelled automatically, written as a labels HDF5 (the app's
+export layout, default ``runs/<task>/labels.h5``), saved every minute; ``--resume`` continues an
+interrupted or shorter run of the same starts and labeler.
 
-Unless given, the search options are the task's (``core.learning.oracle.TASK_ORACLE_DEFAULTS``); the
-app's ``auto_label`` job draws the same starts from the same seed (``server.jobs.auto_label_job``).
+Two labelers: the judging expert (default; ``core.learning.expert``: the best of the 10 cheapest
+candidates, judged by rollouts, in DAgger-style rounds) and the older search oracle
+(``--labeler oracle``; ``core.learning.oracle``, its options the task's
+``TASK_ORACLE_DEFAULTS`` unless given). The app's ``auto_label`` job draws the same starts from the
+same seed (``server.jobs.auto_label_job``).
 """
 
 from __future__ import annotations
@@ -35,37 +38,41 @@ def run_label(args: argparse.Namespace) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     if args.resume and args.append:
         raise CliError("--resume continues the executions in --out, --append adds new ones: pick one")
-    if args.bootstrap is not None and (args.bootstrap < 0 or (args.bootstrap and args.guide)):
+    if args.labeler == "oracle" and args.bootstrap is not None and (
+            args.bootstrap < 0 or (args.bootstrap and args.guide)):
         raise CliError(f"--bootstrap {args.bootstrap}: give a round size >= 1 (0: no rounds), and no --guide (the "
                        "rounds train their own guides)")
-    _oracle_defaults(args, task.name)
-    if args.guide_picks != "order" and not (args.guide or args.bootstrap):
-        raise CliError(f"--guide-picks {args.guide_picks}: needs a guide (--guide or --bootstrap)")
     seed = LABEL_SEED if args.seed is None else args.seed
-    try:
-        params = OracleParams(n_candidates=args.n_candidates, max_simulations=args.max_simulations,
-                              broaden=OracleParams.parse_broaden(args.broaden), guide=read_guide(args.guide, library),
-                              guide_picks=args.guide_picks)
-    except ValueError as error:
-        raise CliError(f"oracle options: {error}") from None  # names --broaden, --n-candidates or --max-simulations
-    # how the executions were drawn and searched: what --resume must match
-    made_by: dict[str, int | str] = {"oracle_seed": seed, "oracle_n_candidates": params.n_candidates,
-                                     "oracle_max_simulations": params.max_simulations}
-    if params.broaden:
-        made_by["oracle_broaden"] = args.broaden
-    if params.guide:
-        made_by["oracle_guide_sha1"] = hashlib.sha1(params.guide.encode()).hexdigest()
-    if args.bootstrap:
-        made_by["oracle_bootstrap"] = args.bootstrap
-    if args.guide_picks != "order":
-        made_by["oracle_guide_picks"] = args.guide_picks
+    # how the executions were drawn and labelled: what --resume must match
+    made_by: dict[str, int | str] = {"oracle_seed": seed}
+    if args.labeler == "expert":
+        expert = _expert_params(args)
+        made_by.update(labeler="expert", expert_n_candidates=expert.n_candidates, expert_n_rollouts=expert.n_rollouts,
+                       expert_rounds=args.rounds)
+    else:
+        if args.rounds is not None or args.rollouts is not None:
+            raise CliError("--rounds, --rollouts: options of --labeler expert")
+        _oracle_defaults(args, task.name)
+        try:
+            params = OracleParams(n_candidates=args.n_candidates or 8, max_simulations=args.max_simulations,
+                                  broaden=OracleParams.parse_broaden(args.broaden),
+                                  guide=read_guide(args.guide, library))
+        except ValueError as error:
+            raise CliError(f"oracle options: {error}") from None  # names --broaden, --n-candidates, ...
+        made_by.update(oracle_n_candidates=params.n_candidates, oracle_max_simulations=params.max_simulations)
+        if params.broaden:
+            made_by["oracle_broaden"] = args.broaden
+        if params.guide:
+            made_by["oracle_guide_sha1"] = hashlib.sha1(params.guide.encode()).hexdigest()
+        if args.bootstrap:
+            made_by["oracle_bootstrap"] = args.bootstrap
     kept = _resumable(out, task.name, args.n, made_by) if args.resume else LabelSet((), (), task.name)
     done_ids = {r.execution_id for r in kept.runs}
     done_ids |= {f.execution_id for f in kept.failures if f.execution_id is not None}
     if len(done_ids) >= args.n:  # leave the file as it is (not even its creation time changes)
         print(f"{out}: all {args.n} executions are labelled already; nothing to do")
         return 0
-    bar = common.progress_bar(args.n, f"oracle {task.name}", "execution")
+    bar = common.progress_bar(args.n, f"{args.labeler} {task.name}", "execution")
     bar.update(len(done_ids))
     results: list[Any] = []
     found = sims = 0
@@ -90,13 +97,22 @@ def run_label(args: argparse.Namespace) -> int:
             last_write = time.perf_counter()
 
     def next_round(index: int, ids: range, guided: bool) -> None:
-        guide = "guided by a bias_cost model of the earlier rounds" if guided else "unguided"
-        bar.write(f"round {index}: executions {ids.start}-{ids.stop - 1}, {guide}")
+        if args.labeler == "expert":
+            how = ("rollouts by, and starts where goes wrong, a bias_cost model of the earlier rounds" if guided
+                   else "nearest-neighbour rollouts")
+        else:
+            how = "guided by a bias_cost model of the earlier rounds" if guided else "unguided"
+        bar.write(f"round {index}: executions {ids.start}-{ids.stop - 1}, {how}")
 
     t0 = time.perf_counter()
     config = EpisodeConfig.for_task(task.name)
     try:
-        if args.bootstrap:
+        if args.labeler == "expert":
+            from core.learning.expert import label_in_rounds
+
+            label_in_rounds(library, config, n=args.n, every=args.rounds or args.n, seed=seed, params=expert,
+                            kept=kept, n_workers=common.workers(args), on_round=next_round, on_result=done)
+        elif args.bootstrap:
             from core.learning.oracle_bootstrap import label_bootstrapped
 
             label_bootstrapped(library, config, n=args.n, every=args.bootstrap, seed=seed, params=params, kept=kept,
@@ -119,6 +135,27 @@ def run_label(args: argparse.Namespace) -> int:
           f"({sims / max(wall, 1e-9):.2f} sim/s, {wall / max(len(results), 1):.1f} s per execution, "
           f"{common.workers(args)} workers)")
     return 0
+
+
+ORACLE_ONLY = ("max_simulations", "broaden", "guide", "bootstrap")
+
+
+def _expert_params(args: argparse.Namespace) -> Any:
+    """The judging expert's parameters from the options (the oracle's own are refused, by name)."""
+    from core.learning.expert import ROUND_SIZE, ExpertParams
+
+    given = [f"--{o.replace('_', '-')}" for o in ORACLE_ONLY if getattr(args, o) is not None]
+    if given:
+        raise CliError(f"{', '.join(given)}: options of --labeler oracle (the expert has --rollouts, --rounds)")
+    if args.rounds is None:
+        args.rounds = ROUND_SIZE
+    if args.rounds < 0:
+        raise CliError(f"--rounds {args.rounds}: give a round size >= 1 (0: one round)")
+    try:
+        return ExpertParams(n_candidates=10 if args.n_candidates is None else args.n_candidates,
+                            n_rollouts=3 if args.rollouts is None else args.rollouts)
+    except ValueError as error:
+        raise CliError(f"expert options (--n-candidates, --rollouts): {error}") from None
 
 
 def _oracle_defaults(args: argparse.Namespace, task: str) -> None:
@@ -162,7 +199,7 @@ def _resumable(path: Path, task: str, n: int, made_by: dict[str, int | str]) -> 
         return LabelSet((), (), task)
     attrs = read_label_attrs(path)
     # what files without these attributes were made with
-    default = {"oracle_broaden": "", "oracle_guide_sha1": "", "oracle_bootstrap": 0, "oracle_guide_picks": "order"}
+    default = {"labeler": "oracle", "oracle_broaden": "", "oracle_guide_sha1": "", "oracle_bootstrap": 0}
     recorded = {**default, **attrs}
     asked = {**default, **made_by}
 
@@ -187,16 +224,23 @@ def _resumable(path: Path, task: str, n: int, made_by: dict[str, int | str]) -> 
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("label", help="label executions automatically with the oracle")
+    p = subparsers.add_parser("label", help="label executions automatically (judging expert or search oracle)")
     common.add_options(p)
-    p.add_argument("--auto", action="store_true", help="use the simulator-search oracle (required)")
+    p.add_argument("--auto", action="store_true", help="label with the simulator (required)")
+    p.add_argument("--labeler", choices=["expert", "oracle"], default="expert",
+                   help="expert: the best of the cheapest candidates, judged by rollouts (default); oracle: the "
+                        "first candidate of a depth-first search that leads to the knot")
     p.add_argument("--n", type=int, required=True, help="executions to label")
     p.add_argument("--seed", type=int, help="seed of the perturbed starts (default 3000)")
     p.add_argument("--out", help="labels HDF5 (default runs/<task>/labels.h5)")
     p.add_argument("--append", action="store_true", help="add to an existing labels file")
     p.add_argument("--resume", action="store_true",
                    help="continue the same seed's executions in --out (after an interruption, or to a larger --n)")
-    p.add_argument("--n-candidates", type=int, default=8)
+    p.add_argument("--n-candidates", type=int, help="candidates simulated per state (expert 10, oracle 8)")
+    p.add_argument("--rollouts", type=int, help="expert: intermediate candidates judged by a rollout (default 3)")
+    p.add_argument("--rounds", type=int, metavar="K",
+                   help="expert: DAgger-style rounds of K executions, each after the first judged by and starting "
+                        "where a model of the earlier rounds goes wrong (default 30; 0: one round)")
     p.add_argument("--max-simulations", type=int, help="simulations per execution's search (default: the task's; "
                    "overhand 30, figure_eight 20)")
     p.add_argument("--broaden", metavar="W1,W2",
@@ -205,9 +249,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--guide", metavar="MODEL",
                    help="Q-model (knotlab train) whose Q-values order each state's candidates "
                         "(default: registration cost)")
-    p.add_argument("--guide-picks", choices=["order", "set"], default="order",
-                   help="order: a guide's candidates in its Q order; set: the guide picks them, registration cost "
-                        "orders them (with --guide or --bootstrap)")
     p.add_argument("--bootstrap", type=int, metavar="K",
                    help="label in rounds of K executions, each guided by a bias_cost model trained on the "
                         "rounds before (core/learning/oracle_bootstrap.py; 0: no rounds; default: the task's, "

@@ -89,8 +89,8 @@ def test_label_resumes_the_same_executions_and_refuses_another_seed(
     from core.learning.labels import read_labels
 
     out = tmp_path / "labels.h5"
-    label = ["label", "--auto", "--task", "overhand", "--library", str(tiny_library_path), "--workers", "1",
-             "--n-candidates", "2", "--max-simulations", "2", "--out", str(out)]
+    label = ["label", "--auto", "--labeler", "oracle", "--task", "overhand", "--library", str(tiny_library_path),
+             "--workers", "1", "--n-candidates", "2", "--max-simulations", "2", "--out", str(out)]
     assert main([*label, "--n", "1"]) == 0
     first = read_labels(out)
     assert main([*label, "--n", "2", "--resume"]) == 0  # labels execution 1 only
@@ -115,10 +115,11 @@ def test_label_resumes_the_same_executions_and_refuses_another_seed(
     assert "--bootstrap -1: give a round size >= 1" in capsys.readouterr().err
     assert main([*label, "--n", "2", "--resume", "--bootstrap", "0"]) == 0  # 0: no rounds, as the file was made
     assert "all 2 executions are labelled already" in capsys.readouterr().out
-    assert main([*label, "--n", "2", "--resume", "--bootstrap", "1", "--guide-picks", "set"]) == 2
-    assert "oracle_guide_picks 'order' (asked: 'set')" in capsys.readouterr().err
-    assert main([*label, "--n", "2", "--resume", "--guide-picks", "set"]) == 2
-    assert "--guide-picks set: needs a guide" in capsys.readouterr().err
+    assert main([*label, "--n", "2", "--resume", "--rounds", "1"]) == 2
+    assert "--rounds, --rollouts: options of --labeler expert" in capsys.readouterr().err
+    expert = ["label", "--auto", "--task", "overhand", "--library", str(tiny_library_path), "--out", str(out)]
+    assert main([*expert, "--n", "2", "--resume"]) == 2  # the oracle's file: another labeler
+    assert "labeler 'oracle' (asked: 'expert')" in capsys.readouterr().err
     assert read_labels(out).n_steps == both.n_steps  # refusals leave the file as it was
 
 
@@ -144,8 +145,8 @@ def test_label_guide_must_be_a_q_model_of_the_library(
     from core.learning.mmqe import MMQEParams
     from core.learning.qmodel import QModel
 
-    label = ["label", "--auto", "--task", "overhand", "--library", str(tiny_library_path), "--n", "1",
-             "--out", str(tmp_path / "labels.h5")]
+    label = ["label", "--auto", "--labeler", "oracle", "--task", "overhand", "--library", str(tiny_library_path),
+             "--n", "1", "--out", str(tmp_path / "labels.h5")]
     (tmp_path / "junk.json").write_text("{}")
     assert main([*label, "--guide", str(tmp_path / "junk.json")]) == 2
     assert "not a readable Q-model" in capsys.readouterr().err
@@ -157,11 +158,31 @@ def test_label_guide_must_be_a_q_model_of_the_library(
 
 
 def test_committed_figure_eight_labels_are_what_the_task_defaults_make(capsys: pytest.CaptureFixture[str]) -> None:
-    """`knotlab label --auto --task figure_eight` searches as the committed labels were made (the
-    bootstrapped oracle): resuming them to their 130 executions has nothing left to do."""
+    """`knotlab label --auto --labeler oracle --task figure_eight` searches as the committed labels were made
+    (the bootstrapped oracle): resuming them to their 130 executions has nothing left to do."""
     labels = Path(__file__).resolve().parents[1] / "docs/results/figure_eight/labels.h5"
-    assert main(["label", "--auto", "--task", "figure_eight", "--n", "130", "--resume", "--out", str(labels)]) == 0
+    oracle = ["label", "--auto", "--labeler", "oracle", "--task", "figure_eight", "--n", "130", "--resume",
+              "--out", str(labels)]
+    assert main(oracle) == 0
     assert "all 130 executions are labelled already" in capsys.readouterr().out
-    assert main(["label", "--auto", "--task", "figure_eight", "--n", "130", "--resume", "--out", str(labels),
-                 "--bootstrap", "0"]) == 2
+    assert main([*oracle, "--bootstrap", "0"]) == 2
     assert "oracle_bootstrap 30 (asked: 0)" in capsys.readouterr().err
+
+
+def test_label_with_the_expert_by_default(
+        tiny_library_path: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from core.learning.labels import read_label_attrs
+
+    out = tmp_path / "labels.h5"
+    label = ["label", "--auto", "--task", "overhand", "--library", str(tiny_library_path), "--workers", "1",
+             "--n-candidates", "1", "--rollouts", "0", "--rounds", "0", "--out", str(out), "--n", "1"]
+    assert main([*label, "--max-simulations", "3"]) == 2
+    assert "--max-simulations: options of --labeler oracle" in capsys.readouterr().err
+    assert main(label) == 0
+    assert "round 0: executions 0-0, nearest-neighbour rollouts" in capsys.readouterr().out
+    attrs = read_label_attrs(out)
+    assert attrs["labeler"] == "expert" and attrs["expert_n_candidates"] == 1 and attrs["expert_rounds"] == 0
+    assert main([*label, "--resume"]) == 0
+    assert "all 1 executions are labelled already" in capsys.readouterr().out
+    assert main([*label, "--resume", "--rollouts", "2"]) == 2
+    assert "expert_n_rollouts 0 (asked: 2)" in capsys.readouterr().err

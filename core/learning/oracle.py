@@ -10,8 +10,7 @@ labelled execution. What makes it cheap (a simulation costs seconds, registratio
   state's *phase* first, where the phase is the step index of the lowest-cost segment (an expert
   knows which knot-tying step comes next); only the first ``n_candidates`` are ever simulated.
   With a ``guide`` (a trained Q-model, e.g. from earlier labels) the candidates come in the order of
-  its Q-values instead: an expert with experience of which demonstrations work from where (with
-  ``guide_picks="set"`` the guide only picks which candidates, tried in registration-cost order).
+  its Q-values instead: an expert with experience of which demonstrations work from where.
 - Simulations are lazy and depth-first: a candidate is simulated only when all earlier ones failed
   to lead to the knot; a child that ties the knot ends the search at once; a child that advances the
   phase is searched immediately, one that does not is searched only after all candidates of this
@@ -38,7 +37,7 @@ import multiprocessing as mp
 import time
 from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Literal, Union
+from typing import TYPE_CHECKING, Union
 
 import numpy as np
 
@@ -85,7 +84,6 @@ class OracleParams:
     step_prior: bool = True
     broaden: tuple[int, ...] = ()  # candidates per state of earlier, narrower passes; () = one pass
     guide: str = ""  # QModel JSON: order each state's candidates by its Q-values; "" = registration cost
-    guide_picks: Literal["order", "set"] = "order"  # set: the guide's top candidates, in registration-cost order
 
     def __post_init__(self) -> None:
         if self.n_candidates < 1 or self.max_simulations < 1:
@@ -151,9 +149,6 @@ class Oracle:
             model, extractor = self._guide
             q_a = model.q_values(extractor.state_features(cloud_n3))
             picked = np.lexsort((np.arange(len(q_a)), -q_a))[: width or self.params.n_candidates]
-            if self.params.guide_picks == "set":
-                chosen = set(picked.tolist())
-                return [int(a) for a in self._cost_order(cloud_n3) if a in chosen]
             return [int(a) for a in picked]
         return [int(a) for a in self._cost_order(cloud_n3)[: width or self.params.n_candidates]]
 

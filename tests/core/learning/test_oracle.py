@@ -70,8 +70,3 @@ def test_a_guide_model_orders_the_candidates_by_its_q_values(tiny_library: DemoL
     rest = [a for a in np.argsort(cost_a, kind="stable") if a != len(tiny_library) - 1][:3]
     assert order[1:] == [int(a) for a in rest]
     assert plain.candidates(cloud) != order
-    # guide_picks="set": the same four candidates, tried in the plain oracle's order
-    picked = Oracle(tiny_library, config=config, params=OracleParams(n_candidates=4, guide=guide, guide_picks="set"))
-    every = OracleParams(n_candidates=len(tiny_library))
-    plain_all = Oracle(tiny_library, config=config, params=every).candidates(cloud)
-    assert picked.candidates(cloud) == [a for a in plain_all if a in order] != order
