@@ -37,9 +37,33 @@ def resolve_states(task: str, which: str, n: int | None, library_path: str) -> t
     return list(state_set.states[:count]), list(range(count)), which
 
 
+def evaluation_key(task: str, kind: str, library_path: str, model_path: str | None, states_name: str, *,
+                   width: int, depth: int) -> dict[str, Any]:
+    """What an evaluation's episodes are a function of, by content: the policy (kind, search shape and the
+    model's bytes, whose provenance names its labels by hash), the library's bytes, the states (the
+    shipped set's bytes, or ``seed:S`` drawn from that library), core/'s code and the CPU level (results
+    are bit-exact only on one machine). The report reuses a cached evaluation only with an equal key."""
+    from core.benchmark.tasks import get_task
+    from core.datasets import data_path
+    from core.provenance import code_digest, cpu_level, sha256_file
+
+    if states_name in ("eval", "holdout"):
+        states = f"{states_name}@{sha256_file(data_path(get_task(task).states_file))}"
+    else:
+        states = states_name
+    return {"task": task, "policy": kind, "width": width if kind == "lookahead" else None,
+            "depth": depth if kind == "lookahead" else None,
+            "model_sha256": sha256_file(model_path) if model_path else None,
+            "library_sha256": sha256_file(library_path), "states": states, "code_sha256": code_digest(),
+            "cpu": cpu_level()}
+
+
 def evaluate_to_file(task: str, kind: str, library_path: str, model_path: str | None, states: list[Any],
                      indices: list[int], states_name: str, out: Path, *, width: int, depth: int, workers: int) -> Any:
-    """Evaluate a policy (``kind``; ``model_path`` unless nn) from ``states``; write the results to ``out``."""
+    """Evaluate a policy (``kind``; ``model_path`` unless nn) from ``states``; write the results, with their
+    ``evaluation_key`` and the git revision, to ``out``."""
+    import dataclasses
+
     from core.benchmark.evaluate import (
         EpisodeConfig,
         LocalProcessExecutor,
@@ -48,6 +72,7 @@ def evaluate_to_file(task: str, kind: str, library_path: str, model_path: str | 
         evaluate,
         write_result,
     )
+    from core.provenance import git_revision
 
     model_json = None
     if kind != "nn":
@@ -71,6 +96,8 @@ def evaluate_to_file(task: str, kind: str, library_path: str, model_path: str | 
                           indices=indices, states_name=states_name, model_path=model_path)
     finally:
         bar.close()
+    key = evaluation_key(task, kind, library_path, model_path, states_name, width=width, depth=depth)
+    result = dataclasses.replace(result, extra={**result.extra, "key": key, "git_revision": git_revision()})
     out.parent.mkdir(parents=True, exist_ok=True)
     write_result(result, out)
     print(f"{spec.label} on {task} {states_name} ({len(states)} episodes): {result.summary}; "

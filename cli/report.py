@@ -19,16 +19,16 @@ from pathlib import Path
 from typing import Any
 
 from cli import common
-from cli.evaluate import evaluate_to_file, resolve_states
+from cli.evaluate import evaluate_to_file, evaluation_key, resolve_states
 from cli.main import CliError
 from cli.report_plots import plot_tables
 from cli.train import train_model_file
 
 PAPER = {  # Table I and II of the paper, for side-by-side reference only
     "overhand": {"nn": 70, "reactive": 82, "reactive_ee": 80, "lookahead_w2_d5": 87, "lookahead_w3_d3": 88,
-                 "n40": 77.0, "n80": 79.3},
+                 "n40": 77.0, "n80": 79.3, "all": 82},
     "figure_eight": {"nn": 54, "reactive": 59, "reactive_ee": 63, "lookahead_w2_d5": 61, "lookahead_w3_d3": 76,
-                     "n40": 53.3, "n80": 57.3},
+                     "n40": 53.3, "n80": 57.3, "all": 63},  # Table II's "All" row: 63%, not Table I's 59%
 }
 # Table I rows: name -> (policy kind, feature set, width, depth, D of the paper's tuned values).
 TABLE1 = {
@@ -52,9 +52,10 @@ def _tuned(run_dir: Path, row: str, feature_set: str) -> tuple[float, float, boo
 
 
 def run_report(args: argparse.Namespace) -> int:
-    from core.benchmark.tasks import EVAL_SEED, git_revision
+    from core.benchmark.tasks import EVAL_SEED
     from core.learning.labels import read_labels
     from core.learning.training import subsets
+    from core.provenance import cpu_level, git_revision, sha256_file
 
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -75,6 +76,7 @@ def run_report(args: argparse.Namespace) -> int:
         states, indices, _ = resolve_states(task, "eval", args.n, library)
         n = len(states)
         labels = read_labels(labels_path).for_task(task)
+        labels_sha256 = sha256_file(labels_path)
         n_executions[task] = len(labels.runs)
         sources.append(f"{task}: library `{os.path.relpath(library)}`; labels `{labels_path}` "
                        f"({_n_searched(labels)} executions, {len(labels.runs)} of them to the knot, "
@@ -92,12 +94,13 @@ def run_report(args: argparse.Namespace) -> int:
                 if not tuned:
                     notes.append(f"{task} {row}: C={C:g}, D={D:g} are the paper's values (no tune file)")
                 model_path = run_dir / "models" / common.model_file_name(fs, C, D)
-                if not trained_on(model_path, labels):
+                if not trained_on(model_path, labels, labels_sha256):
                     train_model_file(task, library, labels_path, fs, C, D, model_path)
                 model = str(model_path)
             out = eval_path(run_dir, row, model, n)
+            key = evaluation_key(task, kind, library, model, "eval", width=width, depth=depth)
             cached_evaluation(out, states, indices, partial(evaluate_to_file, task, kind, library, model, width=width,
-                                                             depth=depth, workers=common.workers(ns)))
+                                                             depth=depth, workers=common.workers(ns)), key=key)
             table1[task][row] = json.loads(out.read_text())
         if args.table2:
             n_runs = len(labels.runs)
@@ -111,31 +114,37 @@ def run_report(args: argparse.Namespace) -> int:
                 for i, subset in enumerate(subsets(n_runs, size, n_subsets=3, seed=args.subset_seed)):
                     model_path = run_dir / "models" / common.model_file_name("bias_cost", C, D,
                                                                       f"_n{size}_s{args.subset_seed}_{i}")
-                    if not trained_on(model_path, labels.subset(subset)):
+                    if not trained_on(model_path, labels.subset(subset), labels_sha256):
                         train_model_file(task, library, labels_path, "bias_cost", C, D, model_path, subset=subset)
                     out = eval_path(run_dir, "reactive", str(model_path), n)
+                    key = evaluation_key(task, "reactive", library, str(model_path), "eval", width=0, depth=0)
                     cached_evaluation(out, states, indices, partial(evaluate_to_file, task, "reactive", library,
                                                                      str(model_path), width=0, depth=0,
-                                                                     workers=common.workers(ns)))
+                                                                     workers=common.workers(ns)), key=key)
                     cells.append(json.loads(out.read_text()))
                 table2[task][str(size)] = cells
             if "reactive" in table1[task]:
                 table2[task]["all"] = [table1[task]["reactive"]]
     command = "knotlab " + " ".join(shlex.quote(a) for a in getattr(args, "argv", []))
-    md = render_report(tasks, table1, table2, notes, command=command, sources=sources, revision=git_revision())
+    md = render_report(tasks, table1, table2, notes, command=command, sources=sources,
+                       revision=f"{git_revision()}, CPU {cpu_level()}")
     (out_dir / "README.md").write_text(md, encoding="utf-8")
     plot_tables(out_dir, tasks, table1, table2, n_executions)
     print(f"wrote {out_dir / 'README.md'} and plots")
     return 0
 
 
-def trained_on(model_path: Path, labels: Any) -> bool:
-    """Whether the report's cached model exists and was fitted to these labels (by their counts). A
+def trained_on(model_path: Path, labels: Any, labels_sha256: str | None = None) -> bool:
+    """Whether the report's cached model exists and was fitted to these labels (by the file's hash and
+    their counts). A
     model fitted to other labels (e.g. before the labels were resumed to a larger --n) is an error,
     not silently reused: its evaluations, cached under its name, would be stale too."""
     if not model_path.exists():
         return False
     fitted = json.loads(model_path.read_text(encoding="utf-8"))["provenance"]
+    if fitted.get("labels_sha256") not in (None, labels_sha256):
+        raise CliError(f"{model_path} was fitted to another labels file (sha256 {fitted['labels_sha256'][:12]}): "
+                       f"move {model_path.parent.parent}/models and eval aside to report afresh")
     counts = (len(labels.runs), labels.n_steps, len(labels.all_failures))
     if (fitted.get("n_runs"), fitted.get("n_steps"), fitted.get("n_failure_states")) != counts:
         raise CliError(f"{model_path} was fitted to {fitted.get('n_runs')} executions, the labels now hold "
@@ -150,18 +159,24 @@ def eval_path(run_dir: Path, row: str, model: str | None, n: int) -> Path:
 
 
 def cached_evaluation(out: Path, states: list[Any], indices: list[int],
-                       evaluate_states: Callable[..., Any]) -> None:
-    """Make ``out`` (``<key>_eval{n}.json``, the first ``n`` states) unless it exists, from evaluations
-    of the same key (row and model) where possible: episodes are deterministic per state, so the
-    first ``n`` episodes of a longer run are the episodes of an ``n``-state run, and a shorter run
-    needs only its remaining states evaluated. ``evaluate_states(states, indices, "eval", path)``."""
+                       evaluate_states: Callable[..., Any], *, key: dict[str, Any]) -> None:
+    """Make ``out`` (``<row>_eval{n}.json``, the first ``n`` states) unless it holds an evaluation with
+    this ``key`` (``cli.evaluate.evaluation_key``), from evaluations with the same key where possible:
+    episodes are deterministic per state, so the first ``n`` episodes of a longer run are the episodes
+    of an ``n``-state run, and a shorter run needs only its remaining states evaluated. A file with
+    another key (another model, library, code, CPU, ...) is evaluated afresh, never re-published.
+    ``evaluate_states(states, indices, "eval", path)``."""
     from core.benchmark.evaluate import EvaluationResult, read_result, write_result
 
-    if out.exists():
+    def same_key(path: Path) -> bool:
+        return bool(read_result(path).extra.get("key") == key)
+
+    if out.exists() and same_key(out):
         return
     n = len(states)
     prefix = out.stem.rsplit("_eval", 1)[0] + "_eval"
-    sizes = {int(p.stem[len(prefix):]): p for p in out.parent.glob(f"{prefix}*.json") if p.stem[len(prefix):].isdigit()}
+    sizes = {int(p.stem[len(prefix):]): p for p in out.parent.glob(f"{prefix}*.json")
+             if p.stem[len(prefix):].isdigit() and p != out and same_key(p)}
     larger = [size for size in sizes if size > n]
     smaller = [size for size in sizes if size < n]
     if larger:
@@ -229,7 +244,7 @@ def render_report(tasks: list[str], table1: dict[str, dict[str, Any]], table2: d
                 cells.append(f"{100 * sum(rates) / len(rates):.1f}% ({', '.join(f'{100 * x:.0f}' for x in rates)})")
             else:
                 cells.append("not run")
-            cells.append(f"{PAPER[t]['n' + size]}%" if size != "all" else f"{PAPER[t]['reactive']}%")
+            cells.append(f"{PAPER[t]['n' + size]}%" if size != "all" else f"{PAPER[t]['all']}%")
         lines.append(f"| {size} | " + " | ".join(cells) + " |")
     lines += ["", "## Failure causes and cost", ""]
     for t in tasks:
@@ -260,8 +275,9 @@ def _paired_lines(tasks: list[str], table1: dict[str, dict[str, Any]], names: di
             if b in table1.get(t, {}) and a in table1[t]:
                 paired = PairedComparison.from_outcomes([e["success"] for e in table1[t][a]["episodes"]],
                                                         [e["success"] for e in table1[t][b]["episodes"]])
+                verdict = "" if paired.p_value <= 0.05 else " (not significant)"
                 rows.append(f"| {t} | {names[b]} vs {names[a].lower()} | {paired.b_only} | {paired.a_only} "
-                            f"| {paired.p_value:.2g} |")
+                            f"| {paired.p_value:.2g}{verdict} |")
     if not rows:
         return []
     return ["", "## Paired comparisons (the same start states)", "",

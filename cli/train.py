@@ -12,11 +12,13 @@ from cli.main import CliError
 
 
 def train_model_file(task: str, library_path: str, labels_path: Path, feature_set: str, C: float, D: float,
-                     out: Path, *, subset: list[int] | None = None, quiet: bool = False) -> Path:
+                     out: Path, *, subset: list[int] | None = None, quiet: bool = False,
+                     margins: str = "trajectory") -> Path:
     """Fit on the labels of ``task`` in ``labels_path`` (``subset``: of their executions) and save to ``out``."""
     from core.demos.library import read_library
     from core.learning.labels import read_labels
     from core.learning.training import TrainConfig, train_model
+    from core.provenance import sha256_file
 
     if not labels_path.is_file():
         raise CliError(f"no labels at {labels_path} (run `knotlab label --auto --task {task} --n N` first)")
@@ -27,7 +29,7 @@ def train_model_file(task: str, library_path: str, labels_path: Path, feature_se
         raise CliError(f"{labels_path} holds no labelled {task} executions")
     library = read_library(library_path)
     try:
-        config = TrainConfig(feature_set=feature_set, C=C, D=D)
+        config = TrainConfig(feature_set=feature_set, C=C, D=D, margins=margins)  # type: ignore[arg-type]
     except ValueError as error:
         raise CliError(str(error)) from None
     n_states = labels.n_steps + len(labels.all_failures)
@@ -42,7 +44,8 @@ def train_model_file(task: str, library_path: str, labels_path: Path, feature_se
     t0 = time.perf_counter()
     try:
         model = train_model(library, labels, config, task=task, progress=progress,
-                            provenance={"labels": str(labels_path), "library": library_path,
+                            provenance={"labels": str(labels_path), "labels_sha256": sha256_file(labels_path),
+                                        "library": library_path, "library_sha256": sha256_file(library_path),
                                         "subset": subset})
     finally:
         if bar is not None:
@@ -72,7 +75,7 @@ def run_train(args: argparse.Namespace) -> int:
     default_out = common.run_dir(args) / "models" / common.model_file_name(args.features, args.C, args.D, suffix)
     out = Path(args.out) if args.out else default_out
     train_model_file(task, common.library_path(args), common.labels_path(args), args.features, args.C, args.D, out,
-                     subset=subset)
+                     subset=subset, margins=args.margins)
     return 0
 
 
@@ -83,6 +86,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--C", type=float, default=100.0)
     p.add_argument("--D", type=float, default=1.0)
     p.add_argument("--labels", help="labels HDF5 (default runs/<task>/labels.h5)")
+    p.add_argument("--margins", choices=["trajectory", "judged"], default="trajectory",
+                   help="trajectory: the paper's structured margin; judged: also the expert's verdicts on the "
+                        "candidates it simulated (core/learning/training.py)")
     p.add_argument("--out", help="model JSON (default runs/<task>/models/<features>_C<C>_D<D>.json)")
     p.add_argument("--subset-size", type=int, help="train on a random subset of this many executions")
     p.add_argument("--subset-seed", type=int, default=0)

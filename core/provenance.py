@@ -1,4 +1,5 @@
-"""What produced a result: the code revision and the machine's instruction-set level.
+"""What produced a result: content hashes of its inputs and code, the git revision and the machine's
+instruction-set level.
 
 Results are bit-reproducible only on one machine with the locked dependencies: numpy, numba and
 PyBullet pick code paths by CPU feature (AVX2 vs AVX-512), so another CPU rounds the last bits
@@ -8,9 +9,12 @@ next to ``git_revision()`` (docs/results/README.md, "How results reproduce").
 
 from __future__ import annotations
 
+import hashlib
 import platform
 import subprocess
 from pathlib import Path
+
+CORE = Path(__file__).resolve().parent
 
 # x86-64 micro-architecture levels (the psABI's), by the /proc/cpuinfo flags each adds.
 _X86_LEVELS: tuple[tuple[str, frozenset[str]], ...] = (
@@ -18,6 +22,30 @@ _X86_LEVELS: tuple[tuple[str, frozenset[str]], ...] = (
     ("x86-64-v3", frozenset({"avx", "avx2", "bmi1", "bmi2", "f16c", "fma", "abm", "movbe", "xsave"})),
     ("x86-64-v4", frozenset({"avx512f", "avx512bw", "avx512cd", "avx512dq", "avx512vl"})),
 )
+
+
+def sha256_file(path: str | Path) -> str:
+    """Hex SHA-256 of a file's bytes."""
+    digest = hashlib.sha256()
+    with Path(path).open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def sha256_text(text: str) -> str:
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def code_digest() -> str:
+    """Hex SHA-256 over core/'s Python sources (paths and bytes): what a simulated result depends on.
+    Unlike the git revision it does not change with docs, tests, the app or the CLI."""
+    digest = hashlib.sha256()
+    for path in sorted(CORE.rglob("*.py")):
+        digest.update(path.relative_to(CORE).as_posix().encode())
+        digest.update(b"\0")
+        digest.update(path.read_bytes())
+    return digest.hexdigest()
 
 
 def git_revision() -> str:

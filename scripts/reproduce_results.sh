@@ -19,25 +19,22 @@ N_EVAL=${N_EVAL:-100}      # first N evaluation states; a larger N_EVAL later ru
 TUNE_N=${TUNE_N:-50}
 TABLE2=${TABLE2:-1}
 TUNE=${TUNE:-1}  # 0: the paper's C and D (the report says so)
-# Oracle options: each task's defaults (core.learning.oracle.TASK_ORACLE_DEFAULTS), unless ORACLE_ARGS says
-# otherwise; they are recorded in the labels file, and --resume checks them.
-ORACLE_ARGS=${ORACLE_ARGS:-}
+# Labeler options (knotlab label --auto: the judging expert by default; LABEL_ARGS="--labeler oracle" for
+# the older search oracle) are recorded in the labels file, and --resume checks them.
+LABEL_ARGS=${LABEL_ARGS:-}
 
 table2=()
 [ "$TABLE2" = 1 ] || table2=(--no-table2)
 for task in $TASKS; do
-    # the committed labels (docs/results/<task>/labels.h5) are where the oracle resumes from, and the
-    # committed episodes (made from those labels) are the report's cache
+    # the committed labels (docs/results/<task>/labels.h5) are where the labeler resumes from; every
+    # evaluation is made again (the report reuses only evaluations in runs/ whose content key --
+    # model, labels, library, states, code, CPU -- is the current one: it never re-publishes)
     mkdir -p "runs/$task/eval"
     if [ ! -f "runs/$task/labels.h5" ] && [ -f "docs/results/$task/labels.h5" ]; then
         cp "docs/results/$task/labels.h5" "runs/$task/labels.h5"
-        for f in docs/results/"$task"/episodes/*.json; do
-            [ -e "$f" ] || continue
-            case "$f" in */tune_*) cp "$f" "runs/$task/" ;; *) cp "$f" "runs/$task/eval/" ;; esac
-        done
     fi
     # shellcheck disable=SC2086
-    $KNOTLAB label --auto --task "$task" --n "$N_LABELS" --resume $ORACLE_ARGS
+    $KNOTLAB label --auto --task "$task" --n "$N_LABELS" --resume $LABEL_ARGS
     [ "$TUNE" = 0 ] || [ -f "runs/$task/tune_reactive_bias_cost.json" ] ||
         $KNOTLAB tune --task "$task" --policy reactive --features bias_cost \
             --C-grid 10,100,1000 --D-grid 1,100 --n "$TUNE_N"

@@ -34,7 +34,7 @@ def test_report_tables_numbers_and_provenance(tmp_path: Path) -> None:
     assert "| Reactive | 75% [30, 95] (n=4) | 82% |" in md
     assert "| Lookahead (width 3, depth 3) | not run | 88% |" in md  # never a number that was not measured
     assert "| 40 | 75.0% (50, 100) | 77.0% |" in md
-    assert "| overhand | Reactive vs nearest neighbour | 2 | 0 | 0.5 |" in md  # 2 of 2 discordant states
+    assert "| overhand | Reactive vs nearest neighbour | 2 | 0 | 0.5 (not significant) |" in md  # 2 of 2 discordant
     assert "2.00 actions per success" in md and "model `runs/overhand/models/m.json`" in md
     assert "knotlab report --task overhand" in md and "Git revision abc123" in md and "labels `l.h5`" in md
     assert "C=100, D=1 are the paper's values" in md
@@ -47,7 +47,8 @@ def test_an_evaluation_is_cut_from_a_larger_one_or_extends_a_smaller_one(tmp_pat
     big = eval_path(tmp_path, "reactive", "runs/overhand/models/bias_cost_C100_D1.json", 4)
     assert big.name == "reactive_bias_cost_C100_D1_eval4.json"  # another model is another evaluation
     big.parent.mkdir()
-    big.write_text(json.dumps(_result("reactive", [True, False, True, True])))
+    key = {"model_sha256": "m1", "library_sha256": "l1", "code_sha256": "c1"}
+    big.write_text(json.dumps({**_result("reactive", [True, False, True, True]), "extra": {"key": key}}))
     calls: list[list[int]] = []
 
     def evaluate_states(states: list, indices: list[int], name: str, out: Path) -> EvaluationResult:
@@ -55,27 +56,35 @@ def test_an_evaluation_is_cut_from_a_larger_one_or_extends_a_smaller_one(tmp_pat
         episodes = tuple(EpisodeResult(index=i, actions=("demo0-seg00",), success=True, failure=None,
                                        final_knot="overhand", wall_seconds=1.0) for i in indices)
         result = EvaluationResult(policy={"kind": "reactive"}, task="overhand", states=name, episodes=episodes,
-                                  wall_seconds=1.0)
+                                  wall_seconds=1.0, extra={"key": current})
         write_result(result, out)
         return result
 
+    current = key
+
     states = ["s0", "s1", "s2", "s3", "s4", "s5"]
-    cached_evaluation(big, states[:4], [0, 1, 2, 3], evaluate_states)
-    assert not calls  # exists
+    cached_evaluation(big, states[:4], [0, 1, 2, 3], evaluate_states, key=key)
+    assert not calls  # exists, with this key
     small_path = eval_path(tmp_path, "reactive", "bias_cost_C100_D1.json", 2)
-    cached_evaluation(small_path, states[:2], [0, 1], evaluate_states)
+    cached_evaluation(small_path, states[:2], [0, 1], evaluate_states, key=key)
     small = read_result(small_path)
     assert not calls and [e.index for e in small.episodes] == [0, 1] and small.summary.successes == 1
     assert small.extra["first_episodes_of"] == big.name and small.wall_seconds == 6.0
     larger_path = eval_path(tmp_path, "reactive", "bias_cost_C100_D1.json", 6)
-    cached_evaluation(larger_path, states, list(range(6)), evaluate_states)
+    cached_evaluation(larger_path, states, list(range(6)), evaluate_states, key=key)
     larger = read_result(larger_path)
     assert calls == [[4, 5]]  # only the states the 4-state run did not cover
     assert [e.index for e in larger.episodes] == list(range(6)) and larger.summary.successes == 5
     assert larger.extra["extends"] == big.name and sorted(p.name for p in big.parent.iterdir()) == sorted(
         [big.name, small_path.name, larger_path.name])  # the partial file is gone
-    cached_evaluation(eval_path(tmp_path, "nn", None, 2), states[:2], [0, 1], evaluate_states)
+    cached_evaluation(eval_path(tmp_path, "nn", None, 2), states[:2], [0, 1], evaluate_states, key=key)
     assert calls[-1] == [0, 1]  # another row: evaluated afresh
+    current = {**key, "model_sha256": "m2"}  # the same file name, another model (labels, code, ...)
+    cached_evaluation(big, states[:4], [0, 1, 2, 3], evaluate_states, key=current)
+    assert calls[-1] == [0, 1, 2, 3] and read_result(big).extra["key"] == current  # re-evaluated, not re-published
+    cached_evaluation(small_path, states[:2], [0, 1], evaluate_states, key=current)
+    assert calls[-1] == [0, 1, 2, 3]  # cut from the new 4-state run, not the old 2-state file
+    assert read_result(small_path).extra["key"] == current
 
 
 def test_report_without_labels_names_the_command_to_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

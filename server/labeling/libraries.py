@@ -13,7 +13,6 @@ content is the same row across restarts and processes, a changed file is a new o
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import threading
 from collections.abc import Sequence
@@ -27,6 +26,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from core.datasets import DATA_DIR
 from core.demos.library import DemoLibrary, read_library
+from core.provenance import sha256_file
 from core.registration.registrar import CHEAP, COMPONENT_NAMES, BatchRegistrar
 from db.models import Library
 from server.labeling.task_info import known_tasks
@@ -39,11 +39,7 @@ class LibraryUnavailable(LookupError):
 
 
 def sha256_of(path: Path) -> str:
-    digest = hashlib.sha256()
-    with path.open("rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
+    return sha256_file(path)
 
 
 @dataclass(frozen=True)
