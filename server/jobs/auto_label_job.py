@@ -1,6 +1,7 @@
-"""The ``auto_label`` job: executions labelled by the simulator-search oracle (``core.learning.oracle``),
-stored as oracle labels, one transaction per execution (a cancelled or interrupted job keeps what it
-labelled).
+"""The ``auto_label`` job: executions labelled automatically, by the judging expert
+(``core.learning.expert``, the default, in the rounds of ``knotlab label --auto``) or the search oracle
+(``core.learning.oracle``), stored as oracle labels, one transaction per execution (a cancelled or
+interrupted job keeps what it labelled).
 
 Its perturbed starts are those of ``knotlab label --auto`` with the same seed: execution i starts
 from the draw ``core.benchmark.tasks.draw_seeds(seed, n)[i]`` through ``core.learning.oracle.start_state``
@@ -12,7 +13,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -39,6 +40,7 @@ from server.labeling.libraries import LoadedLibrary
 
 if TYPE_CHECKING:
     from core.benchmark.evaluate import EpisodeConfig
+    from core.learning.expert import ExpertParams
     from core.learning.oracle import OracleParams, OracleResult
 
 log = logging.getLogger(__name__)
@@ -68,17 +70,23 @@ class _Labelled:
 _ORACLE: Any = None  # (Oracle, start states) of this process
 
 
-def _init_oracle(library_path: str, config: EpisodeConfig, oracle_params: OracleParams, start_segment: str | None,
-                 check: Callable[[], None] | None = None) -> None:
+def _init_oracle(library_path: str, config: EpisodeConfig, oracle_params: OracleParams | ExpertParams,
+                 start_segment: str | None, check: Callable[[], None] | None = None, dagger: bool = False) -> None:
     global _ORACLE
     from core.demos.library import read_library
+    from core.learning.expert import Expert, ExpertParams
     from core.learning.oracle import Oracle
     from core.sim.state import RopeState
 
     library = read_library(library_path)
     transition = checked_transition(config.mdp, check) if check is not None else None
-    oracle = Oracle(library, config=config, params=oracle_params, transition=transition,
-                    parallel_registration=check is not None)
+    oracle: Oracle | Expert
+    if isinstance(oracle_params, ExpertParams):
+        oracle = Expert(library, config=config, params=oracle_params, transition=transition,
+                        parallel_registration=check is not None)
+    else:
+        oracle = Oracle(library, config=config, params=oracle_params, transition=transition,
+                        parallel_registration=check is not None)
     link = config.mdp.rope.link_length
     starts = [RopeState.from_array(s.rope_state_l13, link_length=link) for s in library
               if (s.name == start_segment if start_segment is not None else s.kind == "demo" and s.step == 0)]
@@ -86,20 +94,27 @@ def _init_oracle(library_path: str, config: EpisodeConfig, oracle_params: Oracle
         raise JobError(f"the library {library_path} has no segment {start_segment!r}")
     if not starts:
         raise JobError(f"the library {library_path} has no step-0 demonstrations to start from")
-    _ORACLE = (oracle, starts)
+    _ORACLE = (oracle, starts, dagger)
 
 
 def _label_one(item: tuple[int, int | None]) -> _Labelled:
     """Label execution ``k`` from the start drawn with ``seed`` (None: library start k, in turn; a
     ``start_segment`` is the only library start)."""
     from core.benchmark.mdp import observe
+    from core.learning.expert import Expert
     from core.learning.oracle import start_state
     from core.sim.state import RopeState
 
     k, seed = item
-    oracle, starts = _ORACLE
+    oracle, starts, dagger = _ORACLE
     start = starts[k % len(starts)] if seed is None else start_state(oracle, starts, seed)
-    result = oracle.label(start, execution_id=k, seed=seed)
+    if isinstance(oracle, Expert):
+        remaining = None
+        if dagger:  # as knotlab label --auto: where the rollout model's own run goes wrong
+            start, remaining = oracle.policy_start(start, oracle.rollout_policy)
+        result = oracle.label(start, execution_id=k, seed=seed, remaining=remaining)
+    else:
+        result = oracle.label(start, execution_id=k, seed=seed)
     final_l13 = final_cloud = None
     if result.found:
         last = result.run.steps[-1]
@@ -178,6 +193,16 @@ def _write_execution(session: Session, item: _Labelled, *, task: str, goal: str,
     return execution
 
 
+def _round_model(library_path: str, task: str, labelled: list[_Labelled]) -> str:
+    """The expert's next-round model: bias + cost on this job's executions that reached the knot so far."""
+    from core.learning.labels import LabelSet
+    from core.learning.oracle_bootstrap import train_guide
+
+    runs = tuple(item.result.run for item in sorted(labelled, key=lambda i: i.k) if item.result.found)
+    failures = tuple(f for item in labelled if not item.result.found for f in item.result.run.failure_states)
+    return train_guide(library_path, LabelSet(runs, failures, task), task=task)
+
+
 def _retrain_every_n() -> int:
     from server.settings import settings_from_env
 
@@ -209,7 +234,8 @@ def auto_label(params: dict[str, Any], progress: ProgressReporter) -> dict[str, 
     with progress.session_factory() as session:
         lib = job_library(session, p.task)
         labeler_id = _oracle_labeler(session).id
-        oracle_params = p.oracle_params(_guide_qmodel_json(session, p.guide_model_id, task=p.task, library=lib))
+        oracle_params = (p.expert_params() if p.labeler == "expert" else
+                         p.oracle_params(_guide_qmodel_json(session, p.guide_model_id, task=p.task, library=lib)))
     if p.start_segment is not None and p.start_segment not in lib.library.names:
         raise JobError(f"the library {lib.name} has no segment {p.start_segment!r}")
     seeds: list[int | None] = [*start_seeds(p.seed, p.n)] if p.start == "perturbed" else [None] * p.n
@@ -238,18 +264,32 @@ def auto_label(params: dict[str, Any], progress: ProgressReporter) -> dict[str, 
         progress(done / p.n, f"{done}/{p.n} executions labelled, {counts['complete']} reached the knot")
 
     workers = min(p.workers or cpu_count(), p.n)
-    progress(0.0, f"labelling {p.n} {p.task} executions ({workers} processes)")
-    if workers <= 1:
-        _init_oracle(str(lib.path), config, oracle_params, p.start_segment, progress.check_cancelled)
-        try:
-            for item in items:
-                store(item[0], _label_one(item))
-        finally:
-            _close_oracle()
-    else:
-        pool_map(n_workers=workers, initializer=_init_oracle,
-                 initargs=(str(lib.path), config, oracle_params, p.start_segment), fn=_label_one,
-                 items=items, on_result=store, progress=progress)
+    progress(0.0, f"labelling {p.n} {p.task} executions ({workers} processes, {p.labeler})")
+    labelled: list[_Labelled] = []
+
+    def keep(k: int, item: _Labelled) -> None:
+        labelled.append(item)
+        store(k, item)
+
+    # the expert's rounds (knotlab label --auto's): each after the first uses a model of the earlier ones
+    size = (p.rounds or p.n) if p.labeler == "expert" else p.n
+    for start in range(0, p.n, size):
+        round_params, dagger = oracle_params, False
+        if start and p.labeler == "expert":
+            model = _round_model(str(lib.path), p.task, labelled)
+            round_params, dagger = replace(oracle_params, rollout_model=model), bool(model)
+        chunk = items[start:start + size]
+        if workers <= 1:
+            _init_oracle(str(lib.path), config, round_params, p.start_segment, progress.check_cancelled, dagger)
+            try:
+                for item in chunk:
+                    keep(item[0], _label_one(item))
+            finally:
+                _close_oracle()
+        else:
+            pool_map(n_workers=min(workers, len(chunk)), initializer=_init_oracle,
+                     initargs=(str(lib.path), config, round_params, p.start_segment, None, dagger), fn=_label_one,
+                     items=chunk, on_result=keep, progress=progress)
     with progress.session_factory() as session:
         n_oracle = session.scalar(select(func.count()).select_from(Execution).where(
             Execution.task == p.task, Execution.source == ExecutionSource.ORACLE,

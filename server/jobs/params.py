@@ -107,7 +107,16 @@ class AutoLabelParams(BaseModel):
         description="Start from this library segment's start state (perturbed or as is) rather than the "
         "step-0 demonstrations' ones.",
     )
-    n_candidates: int = Field(8, ge=1, le=100)
+    labeler: Literal["expert", "oracle"] = Field(
+        "expert", description="expert: the best of the cheapest candidates, judged by rollouts, in rounds (as "
+        "`knotlab label --auto`); oracle: the older depth-first search.")
+    n_candidates: int | None = Field(None, ge=1, le=100, description="Candidates simulated per state (expert 10, "
+                                     "oracle 8).")
+    rollouts: int | None = Field(None, ge=0, le=20, description="Expert: intermediate candidates judged by a "
+                                 "rollout (default 3).")
+    rounds: int | None = Field(None, ge=0, le=200, description="Expert: rounds of this many executions, each after "
+                               "the first judged by and starting where a model of the earlier rounds goes wrong "
+                               "(default 30; 0: one round).")
     max_simulations: int | None = Field(
         None, ge=1, le=1000, description="Simulations per execution's search (default: the task's, as "
         "`knotlab label --auto`; overhand 30, figure_eight 20).")
@@ -125,8 +134,15 @@ class AutoLabelParams(BaseModel):
         from core.learning.oracle import OracleParams
 
         assert self.max_simulations is not None and self.broaden is not None  # filled in by validation
-        return OracleParams(n_candidates=self.n_candidates, max_simulations=self.max_simulations,
+        return OracleParams(n_candidates=self.n_candidates or 8, max_simulations=self.max_simulations,
                             broaden=OracleParams.parse_broaden(self.broaden), guide=guide)
+
+    def expert_params(self) -> Any:
+        """The ``core.learning.expert.ExpertParams`` of this job (the defaults of ``knotlab label --auto``)."""
+        from core.learning.expert import ExpertParams
+
+        return ExpertParams(n_candidates=10 if self.n_candidates is None else self.n_candidates,
+                            n_rollouts=3 if self.rollouts is None else self.rollouts)
 
     @field_validator("task")
     @classmethod
@@ -144,8 +160,19 @@ class AutoLabelParams(BaseModel):
 
     @model_validator(mode="after")
     def _task_defaults_and_valid_search(self) -> AutoLabelParams:
+        from core.learning.expert import ROUND_SIZE
         from core.learning.oracle import TASK_ORACLE_DEFAULTS
 
+        if self.labeler == "expert":
+            given = [name for name in ("max_simulations", "broaden", "guide_model_id")
+                     if getattr(self, name) is not None]
+            if given:
+                raise ValueError(f"{', '.join(given)}: options of the oracle labeler (labeler='oracle')")
+            if self.rounds is None:
+                self.rounds = ROUND_SIZE
+            return self
+        if self.rollouts is not None or self.rounds is not None:
+            raise ValueError("rollouts, rounds: options of the expert labeler")
         default = TASK_ORACLE_DEFAULTS.get(self.task)
         if self.max_simulations is None:
             self.max_simulations = default.max_simulations if default is not None else 30

@@ -65,8 +65,10 @@ def test_kinds_are_listed_and_bad_params_are_refused(make_client: ClientFactory)
         ("auto_label", {"task": "overhand"}, "n: Field required"),
         ("auto_label", {"task": "overhand", "n": 201}, "n"),
         ("auto_label", {"task": "overhand", "n": 1, "seed": 1000}, "evaluation and holdout"),
-        ("auto_label", {"task": "overhand", "n": 1, "broaden": "4,2"}, "broaden must increase"),
+        ("auto_label", {"task": "overhand", "n": 1, "labeler": "oracle", "broaden": "4,2"}, "broaden must increase"),
         ("auto_label", {"task": "overhand", "n": 1, "broaden": "two"}, "broaden"),
+        ("auto_label", {"task": "overhand", "n": 1, "broaden": "2"}, "options of the oracle labeler"),
+        ("auto_label", {"task": "overhand", "n": 1, "labeler": "oracle", "rounds": 3}, "options of the expert"),
     ]
     for kind, params, message in cases:
         body = {"kind": kind, "params": params}
@@ -83,14 +85,17 @@ def test_kinds_are_listed_and_bad_params_are_refused(make_client: ClientFactory)
                                               "model_from_job_id": train["id"]}, "after_job_id": train["id"]},
                            headers={"X-Knotlab-Labeler": "alice"})
     assert evaluate.status_code == 201 and evaluate.json()["params"]["states"] == "holdout"
-    # A seedless auto_label gets its seed when enqueued, so that a rerun labels the same starts; the search
-    # options not given are the task's, as `knotlab label --auto` has them.
+    # A seedless auto_label gets its seed when enqueued, so that a rerun labels the same starts; the options
+    # not given are those of `knotlab label --auto`: the expert in rounds of 30, or the task's search.
     label = _submit(client, "auto_label", task="overhand", n=1)
     assert isinstance(label["params"]["seed"], int)
+    assert (label["params"]["labeler"], label["params"]["rounds"]) == ("expert", 30)
+    assert client.post(f"/api/jobs/{label['id']}/cancel", headers={"X-Knotlab-Labeler": "alice"}).status_code == 200
+    label = _submit(client, "auto_label", task="overhand", n=1, labeler="oracle")
     assert (label["params"]["max_simulations"], label["params"]["broaden"]) == (30, "")
     assert client.post(f"/api/jobs/{label['id']}/cancel", headers={"X-Knotlab-Labeler": "alice"}).status_code == 200
     for params, expected in [({}, (20, "2,4")), ({"max_simulations": 7, "broaden": ""}, (7, ""))]:
-        eight = _submit(client, "auto_label", task="figure_eight", n=1, **params)
+        eight = _submit(client, "auto_label", task="figure_eight", n=1, labeler="oracle", **params)
         assert (eight["params"]["max_simulations"], eight["params"]["broaden"]) == expected, eight["params"]
         assert client.post(f"/api/jobs/{eight['id']}/cancel", headers={"X-Knotlab-Labeler": "alice"}).status_code == 200
 
@@ -99,7 +104,7 @@ def test_kinds_are_listed_and_bad_params_are_refused(make_client: ClientFactory)
     assert failed["status"] == "failed", failed
     assert failed["message"] == "failed: JobError: no complete overhand executions to train on: label some first"
     assert wait_for_job(client, evaluate.json()["id"], FINISHED)["status"] == "cancelled"
-    missing = _submit(client, "auto_label", task="overhand", n=1, guide_model_id=99)
+    missing = _submit(client, "auto_label", task="overhand", n=1, labeler="oracle", guide_model_id=99)
     missing_guide = wait_for_job(client, missing["id"], FINISHED, timeout=60)
     assert missing_guide["message"] == "failed: JobError: guide model 99 not found", missing_guide
 
@@ -127,8 +132,8 @@ def test_auto_label_starts_where_knotlab_label_starts(make_client: ClientFactory
     cli = label_many(str(tiny_library_path), EpisodeConfig.for_task("overhand"), n=n, seed=seed,
                      params=OracleParams(n_candidates=1, max_simulations=1), n_workers=1)
     client = _app(make_client, tiny_library_path)
-    job = _submit(client, "auto_label", task="overhand", n=n, seed=seed, n_candidates=1, max_simulations=1,
-                  workers=1)
+    job = _submit(client, "auto_label", task="overhand", n=n, seed=seed, labeler="oracle", n_candidates=1,
+                  max_simulations=1, workers=1)
     done = wait_for_job(client, job["id"], FINISHED, timeout=300)
     assert done["status"] == "succeeded", (done["message"], done["error"])
     with client.app.state.session_factory() as session:
@@ -147,8 +152,7 @@ def test_auto_label_then_train_then_evaluate(make_client: ClientFactory, tiny_li
     factory = client.app.state.session_factory
     t0 = time.monotonic()
     job = _submit(client, "auto_label", task="overhand", n=1, start="library", start_segment=SEGMENTS[1],
-                  n_candidates=4, max_simulations=8,
-                  workers=1)
+                  labeler="oracle", n_candidates=4, max_simulations=8, workers=1)
     done = wait_for_job(client, job["id"], FINISHED, timeout=300)
     assert done["status"] == "succeeded", (done["message"], done["error"])
     label_seconds = time.monotonic() - t0
@@ -213,11 +217,26 @@ def test_auto_label_then_train_then_evaluate(make_client: ClientFactory, tiny_li
         assert session.scalar(select(func.count()).select_from(Step)) == 3  # evaluation writes no labels
     # The oracle guided by that model (candidates in its Q order) labels the same start.
     guided = _submit(client, "auto_label", task="overhand", n=1, start="library", start_segment=SEGMENTS[1],
-                     n_candidates=4, max_simulations=8, workers=1, guide_model_id=model.id)
+                     labeler="oracle", n_candidates=4, max_simulations=8, workers=1, guide_model_id=model.id)
     done = wait_for_job(client, guided["id"], FINISHED, timeout=300)
     assert done["status"] == "succeeded" and done["result"]["complete"] == 1, (done["message"], done["error"])
     assert done["result"]["guide_model_id"] == model.id
     print(f"auto_label {label_seconds:.0f} s, train {train_seconds:.0f} s, evaluate {evaluate_seconds:.0f} s")
+
+
+@pytest.mark.slow  # ~1 min: the library, then the expert's 2 x 2 candidates and rollouts
+def test_auto_label_with_the_expert_keeps_its_verdicts(make_client: ClientFactory, tiny_library_path: Path) -> None:
+    client = _app(make_client, tiny_library_path)
+    job = _submit(client, "auto_label", task="overhand", n=1, start="library", start_segment=SEGMENTS[1],
+                  n_candidates=2, rollouts=1, rounds=0, workers=1)
+    done = wait_for_job(client, job["id"], FINISHED, timeout=300)
+    assert done["status"] == "succeeded", (done["message"], done["error"])
+    assert done["result"]["complete"] == 1, done["result"]
+    with client.app.state.session_factory() as session:
+        execution = session.get_one(Execution, done["result"]["execution_ids"][0])
+        committed = [s for s in execution.steps if s.action is not None]
+        assert [s.action for s in committed] == [SEGMENTS[1], SEGMENTS[2]]
+        assert all(len(s.candidates) == 2 and all(c.knot_type for c in s.candidates) for s in committed)
 
 
 @pytest.mark.slow  # ~40 s, mostly the library and spawned processes starting
