@@ -24,6 +24,10 @@ Method (docs/design.md, knots):
    and down to the first node. In projection this is any planar path between the ends passing
    *over* every strand it meets; we take the cheapest of the straight segment between the ends and
    pairs of parallel rays leaving both ends in a common direction, joined far outside the rope.
+   ``closure="under"`` closes with the same arc in projection passing *under* everything (down from
+   the last node, below everything, up to the first): the arc's passes swap over/under and its
+   crossings' signs flip. A knot tied in a rope with free ends is the same knot under both; a
+   "knot" that exists only through one closure (a tail lying inside a loop, a tangle) is not.
 4. Simplify the signed Gauss code of the closed diagram (Reidemeister I kinks, Reidemeister II
    overlays), then compute the Alexander polynomial from the Alexander (Fox/Wirtinger) matrix.
    Its (n-1)-minor is a polynomial of degree < n whose coefficients are bounded by 4^(n-1), so it
@@ -41,13 +45,15 @@ Modules: ``crossings`` (projection and rope crossings), ``closure`` (the closing
 """
 
 from core.knots.alexander import FIGURE_EIGHT_ALEXANDER, TREFOIL_ALEXANDER, UNKNOT_ALEXANDER
-from core.knots.classify import KnotAnalysis, KnotType, analyze, knot_type, matches_overhand_pattern
+from core.knots.classify import CLOSURES, Closure, KnotAnalysis, KnotType, analyze, knot_type, matches_overhand_pattern
 from core.knots.crossings import Crossing, crossing_count, find_crossings
 
 __all__ = [
+    "CLOSURES",
     "FIGURE_EIGHT_ALEXANDER",
     "TREFOIL_ALEXANDER",
     "UNKNOT_ALEXANDER",
+    "Closure",
     "Crossing",
     "KnotAnalysis",
     "KnotType",

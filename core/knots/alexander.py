@@ -20,9 +20,13 @@ class InconsistentDiagram(RuntimeError):
 
 
 def closed_gauss_code(
-    rc: RopeCrossings, closure: ClosureCrossings, *, n_segments: int
+    rc: RopeCrossings, closure: ClosureCrossings, *, n_segments: int, closure_over: bool = True
 ) -> tuple[list[Pass], list[int]]:
-    """Passes along the closed curve (rope from node 0, then the closing arc) and crossing signs."""
+    """Passes along the closed curve (rope from node 0, then the closing arc) and crossing signs.
+
+    ``closure_over=False``: the closing arc passes *under* everything instead (the same arc in
+    projection): its crossings' over/under passes swap and their signs flip.
+    """
     n_rope, n_closure = len(rc.i_c), len(closure.s_c)
     closure_ids = np.arange(n_rope, n_rope + n_closure)
     rope_ids = np.arange(n_rope)
@@ -30,7 +34,8 @@ def closed_gauss_code(
     seg = np.concatenate([rc.i_c, closure.s_c, rc.j_c, n_segments + closure.piece_c])
     param = np.concatenate([rc.s_i_c, closure.v_c, rc.s_j_c, closure.u_c])
     cid = np.concatenate([rope_ids, closure_ids, rope_ids, closure_ids])
-    over = np.concatenate([rc.i_over_c, np.zeros(n_closure, bool), ~rc.i_over_c, np.ones(n_closure, bool)])
+    arc_over = np.full(n_closure, closure_over)
+    over = np.concatenate([rc.i_over_c, ~arc_over, ~rc.i_over_c, arc_over])
     order = np.lexsort((param, seg))
     # Gauss's parity condition: the two passes of a crossing of a planar curve are an odd number
     # of places apart. A violation means rounding broke the diagram (degenerate input).
@@ -39,7 +44,8 @@ def closed_gauss_code(
     if np.any((position[: len(cid) // 2] - position[len(cid) // 2 :]) % 2 == 0):
         raise InconsistentDiagram("crossing passes violate Gauss's parity condition")
     seq = list(zip(cid[order].tolist(), over[order].tolist(), strict=True))
-    return seq, rc.sign_c.tolist() + closure.sign_c.tolist()
+    closure_signs = closure.sign_c if closure_over else -closure.sign_c
+    return seq, rc.sign_c.tolist() + closure_signs.tolist()
 
 
 def simplify(seq: list[Pass], *, cyclic: bool) -> list[Pass]:

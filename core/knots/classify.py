@@ -1,4 +1,5 @@
-"""Knot classification of a rope closed over the top (``core.knots`` describes the method)."""
+"""Knot classification of a rope closed over (or under) everything (``core.knots`` describes the
+method)."""
 
 from __future__ import annotations
 
@@ -23,6 +24,12 @@ from core.knots.closure import closure_crossings
 from core.knots.crossings import JITTER_ATTEMPTS, Projection, projected, rope_crossings, validated
 
 KnotType = Literal["unknot", "overhand", "figure_eight", "other"]
+# Where the closing arc runs: "over" (up from the last node, above everything, down to the first)
+# or "under" (the same arc in projection, below everything). A rope whose knot needs one particular
+# closure (a tail lying in a loop, a tangle) is knotted under one and not under the other; a tied
+# knot with free ends is the same knot under both.
+Closure = Literal["over", "under"]
+CLOSURES: tuple[Closure, ...] = ("over", "under")
 
 _KNOT_TYPES: dict[tuple[int, ...], KnotType] = {
     UNKNOT_ALEXANDER: "unknot",
@@ -33,7 +40,7 @@ _KNOT_TYPES: dict[tuple[int, ...], KnotType] = {
 
 @dataclass(frozen=True)
 class KnotAnalysis:
-    """Knot classification of a rope closed over the top.
+    """Knot classification of a rope closed over the top (``closure="over"``) or under everything.
 
     ``n_crossings``: crossings of the rope with itself (before closing). ``n_closure_crossings``:
     crossings of the chosen closing arc with the rope. ``reduced_crossings``: crossings left in the
@@ -53,32 +60,36 @@ class KnotAnalysis:
     gauss_code: tuple[int, ...]
     crossing_signs: tuple[int, ...]
     invariant: str = "alexander"
+    closure: Closure = "over"
 
 
 # ----------------------------------------------------------------------------------------------
 # Public API
 
 
-def analyze(nodes_n3: npt.ArrayLike) -> KnotAnalysis:
-    """Classify the knot of the rope ``nodes_n3`` (N, 3), closed by an arc above everything."""
+def analyze(nodes_n3: npt.ArrayLike, *, closure: Closure = "over") -> KnotAnalysis:
+    """Classify the knot of the rope ``nodes_n3`` (N, 3), closed by an arc above everything
+    (``closure="over"``) or below everything (``"under"``)."""
+    if closure not in CLOSURES:
+        raise ValueError(f"closure must be one of {CLOSURES}, got {closure!r}")
     x_n3 = validated(nodes_n3)
     for jitter_rel, seed in JITTER_ATTEMPTS:
         try:
-            return _analyze(projected(x_n3, jitter_rel=jitter_rel, seed=seed))
+            return _analyze(projected(x_n3, jitter_rel=jitter_rel, seed=seed), closure=closure)
         except InconsistentDiagram:
             continue
     raise RuntimeError("rope too degenerate to classify: crossing diagram inconsistent after all jitters")
 
 
-def _analyze(proj: Projection) -> KnotAnalysis:
+def _analyze(proj: Projection, *, closure: Closure = "over") -> KnotAnalysis:
     rc = rope_crossings(proj)
     n_rope = len(rc.i_c)
-    closure = closure_crossings(proj.xy_g2, proj.scale)
-    n_closure = len(closure.s_c)
+    arc = closure_crossings(proj.xy_g2, proj.scale)
+    n_closure = len(arc.s_c)
     seq: list[Pass] = []
     signs: list[int] = []
     if n_rope + n_closure > 0:
-        seq, signs = closed_gauss_code(rc, closure, n_segments=len(proj.xy_g2) - 1)
+        seq, signs = closed_gauss_code(rc, arc, n_segments=len(proj.xy_g2) - 1, closure_over=closure == "over")
         seq = simplify(seq, cyclic=True)
     labels, gauss, sign_by_label = relabel(seq, signs)
     polynomial = alexander(gauss, sign_by_label)
@@ -92,12 +103,14 @@ def _analyze(proj: Projection) -> KnotAnalysis:
         determinant=determinant,
         gauss_code=tuple(gauss),
         crossing_signs=tuple(sign_by_label),
+        closure=closure,
     )
 
 
-def knot_type(nodes_n3: npt.ArrayLike) -> KnotType:
-    """Knot type of the rope closed over the top: "unknot", "overhand", "figure_eight" or "other"."""
-    return analyze(nodes_n3).knot_type
+def knot_type(nodes_n3: npt.ArrayLike, *, closure: Closure = "over") -> KnotType:
+    """Knot type of the rope closed over the top (or under everything): "unknot", "overhand",
+    "figure_eight" or "other"."""
+    return analyze(nodes_n3, closure=closure).knot_type
 
 
 def matches_overhand_pattern(nodes_n3: npt.ArrayLike) -> bool:

@@ -1,4 +1,5 @@
-"""The closing arc: the rope closed by an arc that passes over everything (step 3 of ``core.knots``).
+"""The closing arc: the rope closed by an arc that passes over everything (step 3 of ``core.knots``);
+the same arc in projection serves the closure under everything (``core.knots.alexander`` flips it).
 
 Index letters: n = rope node, s = rope segment, c = crossing of the arc with the rope, q = query
 segment (pieces of candidate closing arcs), k = candidate closing direction.
@@ -21,7 +22,8 @@ DIRECTIONS_K2 = np.stack([np.cos(ANGLES_K), np.sin(ANGLES_K)], axis=1)
 
 @dataclass(frozen=True)
 class ClosureCrossings:
-    """Crossings of the closing arc (always over) with rope segments ``s_c``.
+    """Crossings of the closing arc (here over; ``closed_gauss_code`` flips them for the closure under)
+    with rope segments ``s_c``.
 
     ``piece_c``: index of the closing piece in traversal order (from the last node to the first),
     ``u_c``: fraction along that piece, ``v_c``: fraction along the rope segment.
