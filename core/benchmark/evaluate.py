@@ -4,9 +4,17 @@ Index letters: e = episode.
 
 An episode starts at a benchmark state; at each step the policy chooses a segment from the state's
 noise-free cloud, the transition executes it (or the policy's own simulation of it is reused), and
-the episode ends with success when the goal knot is tied, with the outcome's failure cause when an
-action fails (failures are terminal, as in the lookahead's search: -inf), or with ``"step_limit"``
-after ``max_actions`` actions without the knot.
+the episode ends with success when the goal knot is tied (``Outcome.reached``: the knot survives
+the pull test, ``core.sim.pull``), with the outcome's failure cause when an action fails (failures
+are terminal, as in the lookahead's search: -inf), or with ``"step_limit"`` after ``max_actions``
+actions without the knot. A loose knot the pull rejects does not end the episode: the policy acts
+on from the (unpulled) settled rope, as lookahead and the oracle do in their searches.
+
+Records keep both verdicts: ``StepRecord.knot`` (loose) and ``StepRecord.pulled``;
+``EpisodeResult.success`` is the pulled one and ``loose_success`` the paper's criterion (the loose
+goal knot at some step without failure: the episodes agree with the old protocol up to that step,
+so it is the count the old protocol gives). Episode files written before the pull test have
+neither: they read as ``judged_by="loose"`` (``success`` is the loose verdict, ``pulled`` None).
 
 Policies are described by a picklable ``PolicySpec`` so that worker processes build them once
 (``build_policy``). Executors run episode jobs: ``SerialExecutor`` in this process,
@@ -36,10 +44,12 @@ from core.demos.library import DemoLibrary, read_library
 from core.knots import KnotType
 from core.learning.features import FeatureExtractor
 from core.learning.qmodel import QModel
+from core.sim.pull import PullVerdict
 from core.sim.state import RopeState
 
 PolicyKind = Literal["nn", "reactive", "lookahead"]
 EpisodeFailure = Literal["cloud_too_small", "infeasible", "misgrasp", "off_table", "exploded", "step_limit"]
+JudgedBy = Literal["pull", "loose"]  # "loose": a record from before the pull test (no pulled verdicts)
 
 
 @dataclass(frozen=True)
@@ -56,7 +66,8 @@ class EpisodeConfig:
         from core.benchmark.tasks import get_task
 
         spec = get_task(task)
-        return cls(task=task, goal=spec.goal, max_actions=spec.max_actions, mdp=MDPParams(rope=spec.rope))
+        return cls(task=task, goal=spec.goal, max_actions=spec.max_actions,
+                   mdp=MDPParams(rope=spec.rope, goal=spec.goal, pull=spec.pull))
 
 
 @dataclass(frozen=True)
@@ -114,6 +125,9 @@ def build_policy(spec: PolicySpec, transition: Transition, *, library: DemoLibra
 
 @dataclass(frozen=True)
 class StepRecord:
+    """One action of an episode: ``knot`` the loose verdict, ``pulled`` the pull test's (None when
+    not pulled: the loose knot was not the goal, the action failed, or an old record)."""
+
     action: str
     knot: str
     n_crossings: int
@@ -121,12 +135,31 @@ class StepRecord:
     registration_cost: float
     decision_seconds: float
     simulated_by_policy: bool
+    pulled: PullVerdict | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        d = {k: v for k, v in asdict(self).items() if k != "pulled"}
+        # NaN (nothing registered: cloud too small) is not JSON: stored as null
+        d = {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in d.items()}
+        d["pulled"] = None if self.pulled is None else self.pulled.to_dict()
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> StepRecord:
+        pulled = d.get("pulled")
+        return cls(action=d["action"], knot=d["knot"], n_crossings=int(d["n_crossings"]), failure=d["failure"],
+                   registration_cost=float("nan") if d["registration_cost"] is None else float(d["registration_cost"]),
+                   decision_seconds=float(d["decision_seconds"]), simulated_by_policy=bool(d["simulated_by_policy"]),
+                   pulled=None if pulled is None else PullVerdict.from_dict(pulled))
 
 
 @dataclass(frozen=True)
 class EpisodeResult:
-    """One episode: ``index`` into the state set, actions taken, success, failure cause (None on
-    success), wall time (decisions + executions)."""
+    """One episode: ``index`` into the state set, actions taken, success (the knot survived the
+    pull test), failure cause (None on success), wall time (decisions + executions).
+    ``loose_success``: the loose goal knot was tied at some step (the paper's criterion);
+    ``judged_by``: "loose" for records from before the pull test (``success`` is then the loose
+    verdict and no step has a pulled verdict)."""
 
     index: int
     actions: tuple[str, ...]
@@ -135,6 +168,8 @@ class EpisodeResult:
     final_knot: str
     wall_seconds: float
     steps: tuple[StepRecord, ...] = ()
+    loose_success: bool = False
+    judged_by: JudgedBy = "pull"
 
     @property
     def n_actions(self) -> int:
@@ -143,18 +178,19 @@ class EpisodeResult:
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["actions"] = list(self.actions)
-        # NaN (nothing registered: cloud too small) is not JSON: stored as null
-        d["steps"] = [{k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in asdict(s).items()}
-                      for s in self.steps]
+        d["steps"] = [s.to_dict() for s in self.steps]
         d["n_actions"] = self.n_actions
         return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> EpisodeResult:
-        return cls(index=int(d["index"]), actions=tuple(d["actions"]), success=bool(d["success"]),
+        old = "judged_by" not in d  # written before the pull test: loose verdicts only
+        success = bool(d["success"])
+        return cls(index=int(d["index"]), actions=tuple(d["actions"]), success=success,
                    failure=d["failure"], final_knot=str(d["final_knot"]), wall_seconds=float(d["wall_seconds"]),
-                   steps=tuple(StepRecord(**{**s, "registration_cost": float("nan") if s["registration_cost"] is None
-                                             else s["registration_cost"]}) for s in d.get("steps", [])))
+                   steps=tuple(StepRecord.from_dict(s) for s in d.get("steps", [])),
+                   loose_success=success if old else bool(d["loose_success"]),
+                   judged_by="loose" if old else d["judged_by"])
 
 
 def run_episode(policy: Policy, start_state: RopeState, *, config: EpisodeConfig, transition: Transition,
@@ -165,6 +201,7 @@ def run_episode(policy: Policy, start_state: RopeState, *, config: EpisodeConfig
     actions: list[str] = []
     steps: list[StepRecord] = []
     knot = "unknot"
+    loose = False
     library_segments = {s.name: s for s in _policy_library(policy).segments}
     for t in range(config.max_actions):
         cloud = observe(state, config.mdp)
@@ -178,15 +215,18 @@ def run_episode(policy: Policy, start_state: RopeState, *, config: EpisodeConfig
             outcome = transition(state, library_segments[decision.name], scene_cloud_n3=cloud)
         actions.append(decision.name)
         knot = outcome.knot
+        loose = loose or outcome.loosely_reached(config.goal)
         steps.append(StepRecord(decision.name, outcome.knot, outcome.n_crossings, outcome.failure,
-                                float(outcome.registration_cost), dec_s, by_policy))
+                                float(outcome.registration_cost), dec_s, by_policy, outcome.pulled))
         if outcome.failure is not None:
             return EpisodeResult(index, tuple(actions), False, outcome.failure, knot, time.perf_counter() - t0,
-                                 tuple(steps))
-        if outcome.knot == config.goal:
-            return EpisodeResult(index, tuple(actions), True, None, knot, time.perf_counter() - t0, tuple(steps))
+                                 tuple(steps), loose)
+        if outcome.reached(config.goal):
+            return EpisodeResult(index, tuple(actions), True, None, knot, time.perf_counter() - t0, tuple(steps),
+                                 loose)
         state = outcome.next_state
-    return EpisodeResult(index, tuple(actions), False, "step_limit", knot, time.perf_counter() - t0, tuple(steps))
+    return EpisodeResult(index, tuple(actions), False, "step_limit", knot, time.perf_counter() - t0, tuple(steps),
+                         loose)
 
 
 def _policy_library(policy: Policy) -> DemoLibrary:
@@ -310,7 +350,18 @@ class EvaluationResult:
 
     @property
     def summary(self) -> SuccessSummary:
+        """Successes: knots that survive the pull test (loose ones for ``judged_by == "loose"``)."""
         return SuccessSummary.from_outcomes(e.success for e in self.episodes)
+
+    @property
+    def loose_summary(self) -> SuccessSummary:
+        """Successes by the paper's criterion: the loose goal knot at some step."""
+        return SuccessSummary.from_outcomes(e.loose_success for e in self.episodes)
+
+    @property
+    def judged_by(self) -> JudgedBy:
+        """"loose" if any episode was recorded before the pull test."""
+        return "loose" if any(e.judged_by == "loose" for e in self.episodes) else "pull"
 
     def failure_counts(self) -> dict[str, int]:
         counts: dict[str, int] = {}
@@ -323,7 +374,8 @@ class EvaluationResult:
         succ = [e for e in self.episodes if e.success]
         return {
             "policy": self.policy, "task": self.task, "states": self.states, "model_path": self.model_path,
-            "summary": self.summary.to_dict(), "failure_counts": self.failure_counts(),
+            "summary": self.summary.to_dict(), "loose_summary": self.loose_summary.to_dict(),
+            "judged_by": self.judged_by, "failure_counts": self.failure_counts(),
             "mean_actions_success": float(np.mean([e.n_actions for e in succ])) if succ else None,
             "mean_episode_seconds": float(np.mean([e.wall_seconds for e in self.episodes])),
             "wall_seconds": self.wall_seconds, "extra": self.extra,

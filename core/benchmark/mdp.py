@@ -7,6 +7,14 @@ executed), ``infeasible`` (the warped trajectory leaves the workspace or goes in
 nothing executed), ``misgrasp`` (a closing gripper caught no rope), ``off_table`` (the rope fell
 off), ``exploded`` (the simulation diverged). The same state and segment give the same outcome in
 any process: observation is noise-free and every execution starts from a full world rebuild.
+
+Goal test: ``Outcome.knot`` is the *loose* verdict, the classifier on the settled rope (closed over
+the top; the paper's criterion). When it is the goal knot (``MDPParams.goal``; None: either task's
+goal, overhand or figure-eight) and nothing failed, the transition runs the pull test
+(``core.sim.pull``) in the same world right after the execution: ``Outcome.pulled``. An action
+reaches the goal (``Outcome.reached``, what lookahead, the oracle and episodes use) only if the pull
+confirms the knot; the next state is the unpulled settled rope either way (the pull is a check, and
+the world is reset to that state after it).
 """
 
 from __future__ import annotations
@@ -24,6 +32,7 @@ from core.registration.registrar import EXACT, RegistrationParams, register
 from core.registration.transfer import TransferParams, transfer_trajectory
 from core.sim.cloud import observe_rope
 from core.sim.params import OVERHAND_ROPE, RopeParams
+from core.sim.pull import DEFAULT_PULL, PullParams, PullVerdict, pull_test
 from core.sim.result import ExecutionResult
 from core.sim.state import RopeState
 
@@ -32,11 +41,14 @@ if TYPE_CHECKING:
 
 FailureCause = Literal["cloud_too_small", "infeasible", "misgrasp", "off_table", "exploded"]
 FAILURE_CAUSES: tuple[FailureCause, ...] = ("cloud_too_small", "infeasible", "misgrasp", "off_table", "exploded")
+GOAL_KNOTS: tuple[KnotType, ...] = ("overhand", "figure_eight")  # pulled when MDPParams.goal is None
 
 
 @dataclass(frozen=True)
 class MDPParams:
-    """How actions are executed. ``record_every``: keep every k-th trajectory frame for replay."""
+    """How actions are executed. ``record_every``: keep every k-th trajectory frame for replay.
+    ``goal``: the loose knot that is pull-tested (None: any of ``GOAL_KNOTS``); ``pull``: how (None:
+    never, so that no outcome ``reached`` anything)."""
 
     rope: RopeParams = OVERHAND_ROPE
     registration: RegistrationParams = EXACT
@@ -45,11 +57,19 @@ class MDPParams:
         min_tool_z=-0.002, workspace_min=(-0.9, -0.6, -0.01), workspace_max=(0.9, 0.6, 0.6)))
     min_cloud_points: int = 10
     record_every: int = 4
+    goal: KnotType | None = None
+    pull: PullParams | None = DEFAULT_PULL
+
+    def pulls(self, knot: KnotType) -> bool:
+        """Is a settled rope with this loose knot pull-tested?"""
+        return self.pull is not None and (knot == self.goal if self.goal is not None else knot in GOAL_KNOTS)
 
 
 @dataclass(frozen=True, eq=False)
 class Outcome:
-    """What executing ``action`` from a state gave."""
+    """What executing ``action`` from a state gave: ``knot`` is the loose verdict on the settled
+    rope, ``pulled`` the pull test's (None: not pulled, because the loose knot is not the goal or
+    the action failed). ``wall_seconds`` includes the pull."""
 
     action: str
     next_state: RopeState
@@ -60,16 +80,22 @@ class Outcome:
     registration_cost: float
     wall_seconds: float
     execution: ExecutionResult | None = None  # None when nothing was executed
+    pulled: PullVerdict | None = None
 
     def reached(self, goal: KnotType) -> bool:
-        """Did this action tie ``goal`` without failing?"""
+        """Did this action tie ``goal`` without failing, a knot that survives the pull test?"""
+        pulled = self.pulled
+        return self.loosely_reached(goal) and pulled is not None and pulled.goal == goal and pulled.passed
+
+    def loosely_reached(self, goal: KnotType) -> bool:
+        """The paper's criterion: the classifier sees ``goal`` in the settled rope (no pull)."""
         return self.failure is None and self.knot == goal
 
     def summary(self) -> dict[str, object]:
         """JSON-friendly description (no arrays)."""
         return {"action": self.action, "knot": self.knot, "n_crossings": self.n_crossings,
                 "failure": self.failure, "registration_cost": self.registration_cost,
-                "wall_seconds": self.wall_seconds}
+                "wall_seconds": self.wall_seconds, "pulled": None if self.pulled is None else self.pulled.to_dict()}
 
 
 def observe(state: RopeState, params: MDPParams) -> np.ndarray:
@@ -125,7 +151,8 @@ class Transition:
 
 def execute_trajectory(world: RopeWorld, state: RopeState, traj: BimanualTrajectory, *, params: MDPParams,
                        action: str, registration_cost: float = 0.0, t0: float | None = None) -> Outcome:
-    """Execute ``traj`` as given from ``state`` in ``world`` (full rebuild first), settle, classify."""
+    """Execute ``traj`` as given from ``state`` in ``world`` (full rebuild first), settle, classify;
+    pull-test a goal knot (``MDPParams.pulls``), then reset ``world`` to the settled state."""
     t0 = time.perf_counter() if t0 is None else t0
     world.reset(state)
     result = world.execute(traj, record_every=params.record_every)
@@ -142,8 +169,12 @@ def execute_trajectory(world: RopeWorld, state: RopeState, traj: BimanualTraject
     next_cloud = observe(next_state, params)
     if failure is None and len(next_cloud) < params.min_cloud_points:
         failure = "cloud_too_small"
+    pulled = None
+    if failure is None and params.pull is not None and params.pulls(info.knot_type):
+        pulled = pull_test(world, next_state, goal=info.knot_type, params=params.pull)
+        world.reset(next_state)
     return Outcome(action, next_state, next_cloud, info.knot_type, info.n_crossings, failure, registration_cost,
-                   time.perf_counter() - t0, result)
+                   time.perf_counter() - t0, result, pulled)
 
 
 def step(state: RopeState, segment: Segment, *, params: MDPParams | None = None) -> Outcome:

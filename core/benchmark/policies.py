@@ -8,13 +8,14 @@ Index letters: a = action (library segment), m = feature.
   with the largest Q. Every further level scores the children of all open nodes by
   ``-steps * step_cost + Q(node, a)``, simulates the best ``width`` of them (a beam over the whole
   level, not per node) and keeps the non-terminal results open. A child that ties the goal knot
-  scores +inf and stops the search (act on its root action at once); a failed child scores -inf.
-  An open node that is not expanded further is a leaf with value ``-steps * step_cost + max_a Q``;
-  an expanded node takes the max of its children. The policy acts on the root child with the best
-  backed-up value. The depth is capped by the actions left in the episode (a knot found later than
-  that would not count). The simulated outcome of the chosen root child is returned with the
-  decision so that the episode runner does not simulate it again, and all outcomes are cached by
-  (state, action), so the next decision reuses the subtree it already simulated.
+  (``Outcome.reached``: a knot that survives the pull test) scores +inf and stops the search (act on
+  its root action at once); a failed child scores -inf. An open node that is not expanded further is
+  a leaf with value ``-steps * step_cost + max_a Q``; an expanded node takes the max of its
+  children. The policy acts on the root child with the best backed-up value. The depth is capped by
+  the actions left in the episode (a knot found later than that would not count). The simulated
+  outcome of the chosen root child is returned with the decision so that the episode runner does not
+  simulate it again, and all outcomes are cached by (state, action), so the next decision reuses the
+  subtree it already simulated.
 
 All choices are deterministic: ties go to the lowest action index (and, in the beam, to the node
 opened first). Costs, features and Q-values are functions of the observed cloud only; simulation

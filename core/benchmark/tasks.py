@@ -34,6 +34,7 @@ import numpy as np
 from core.demos.library import HDF5_LIBVER
 from core.knots import KnotType, crossing_count
 from core.sim.params import FIGURE_EIGHT_ROPE, OVERHAND_ROPE, TABLE, RopeParams, TableParams
+from core.sim.pull import DEFAULT_PULL, PullParams
 from core.sim.state import RopeState, state_from_nodes
 
 if TYPE_CHECKING:
@@ -48,7 +49,10 @@ SET_SIZE = 100
 
 @dataclass(frozen=True)
 class TaskSpec:
-    """A benchmark task: tie ``goal`` within ``max_actions`` actions with a rope of ``rope``."""
+    """A benchmark task: tie ``goal`` within ``max_actions`` actions with a rope of ``rope``. A knot
+    counts when it survives the pull test ``pull`` (``core.sim.pull``): the classifier sees ``goal``
+    in the settled rope, and again, closed over and under everything, after both ends were pulled
+    apart."""
 
     name: str
     goal: KnotType
@@ -56,12 +60,15 @@ class TaskSpec:
     rope: RopeParams
     library_file: str
     states_file: str
+    pull: PullParams = DEFAULT_PULL
 
 
+# The figure-eight pull goes faster: its 80-link rope costs 1.6 s CPU per pull at 0.1 m/s (2.1 s at
+# most), 1.1 s at 0.15 m/s with the same verdicts and overlaps (benchmarks/pull_test_cost.py).
 TASKS: dict[str, TaskSpec] = {
     "overhand": TaskSpec("overhand", "overhand", 5, OVERHAND_ROPE, "overhand_library.h5", "overhand_states.h5"),
     "figure_eight": TaskSpec("figure_eight", "figure_eight", 6, FIGURE_EIGHT_ROPE, "figure_eight_library.h5",
-                             "figure_eight_states.h5"),
+                             "figure_eight_states.h5", PullParams(speed=0.15)),
 }
 
 

@@ -13,7 +13,8 @@ labelled execution. What makes it cheap (a simulation costs seconds, registratio
   its Q-values instead: an expert with experience of which demonstrations work from where (with
   ``guide_picks="set"`` the guide only picks which candidates, tried in registration-cost order).
 - Simulations are lazy and depth-first: a candidate is simulated only when all earlier ones failed
-  to lead to the knot; a child that ties the knot ends the search at once; a child that advances the
+  to lead to the knot; a child that ties the knot (``Outcome.reached``: it survives the pull test,
+  as in lookahead and episodes) ends the search at once; a child that advances the
   phase is searched immediately, one that does not is searched only after all candidates of this
   state were tried (and only if budget remains).
 - Outcomes are cached by (state, action); ``max_simulations`` caps one execution's search.

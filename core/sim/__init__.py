@@ -1,5 +1,6 @@
 """PyBullet rope world (``core.sim.world``, the only module importing pybullet) and its pure-numpy
-parts: parameters, state, geometry, point clouds, gripper motions, execution results.
+parts: parameters, state, geometry, point clouds, gripper motions, execution results; the pull test
+of a knot (``core.sim.pull``) and the strand pass-through check (``core.sim.passthrough``).
 
 Import ``RopeWorld`` from ``core.sim.world``; everything else here is importable without pybullet.
 """
@@ -15,11 +16,13 @@ from core.sim.params import (
     SimParams,
     TableParams,
 )
+from core.sim.pull import DEFAULT_PULL, PullParams, PullVerdict, pull_test
 from core.sim.result import Diagnostics, ExecutionResult, GraspEvent, SlipEvent
 from core.sim.state import RopeState, state_from_nodes, straight_nodes
 
 __all__ = [
     "DEFAULT_GRIPPER",
+    "DEFAULT_PULL",
     "DEFAULT_SIM",
     "FIGURE_EIGHT_ROPE",
     "OVERHAND_ROPE",
@@ -28,11 +31,14 @@ __all__ = [
     "ExecutionResult",
     "GraspEvent",
     "GripperParams",
+    "PullParams",
+    "PullVerdict",
     "RopeParams",
     "RopeState",
     "SimParams",
     "SlipEvent",
     "TableParams",
     "state_from_nodes",
+    "pull_test",
     "straight_nodes",
 ]

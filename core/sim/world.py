@@ -28,6 +28,7 @@ from __future__ import annotations
 import contextlib
 import math
 import time
+from collections.abc import Callable, Collection
 from dataclasses import dataclass
 from typing import Any
 
@@ -59,6 +60,10 @@ from core.sim.result import Diagnostics, ExecutionResult, GraspEvent, SlipEvent
 from core.sim.state import RopeState, state_from_nodes, straight_nodes
 
 _EXPLODED_RADIUS = 10.0
+
+# Called after every physics step of ``RopeWorld.execute`` with (step, capsule positions (L, 3), xyzw
+# quaternions (L, 4)): for checks at physics-step resolution (e.g. that no strand passes through).
+StepObserver = Callable[[int, np.ndarray, np.ndarray], None]
 
 
 @dataclass
@@ -212,13 +217,14 @@ class RopeWorld:
                 and self._steps_since_build % self.sim.substeps == 0):
             self._reanchor()
 
-    def _set_contact_mode(self, on: bool) -> None:
+    def _set_contact_mode(self, on: bool, contact_iterations: int | None = None) -> None:
         if on == self._contact_mode:
             return
         self._contact_mode = on
         sim = self.sim
+        contact = sim.contact_solver_iterations if contact_iterations is None else contact_iterations
         p.setPhysicsEngineParameter(
-            numSolverIterations=sim.contact_solver_iterations if on else sim.solver_iterations,
+            numSolverIterations=contact if on else sim.solver_iterations,
             numNonContactInnerIterations=sim.contact_joint_inner_iterations if on else sim.joint_inner_iterations,
             physicsClientId=self._cid,
         )
@@ -252,7 +258,10 @@ class RopeWorld:
     # ----------------------------------------------------------------------------------------------
     # execution
 
-    def execute(self, traj: BimanualTrajectory, *, record_every: int = 1) -> ExecutionResult:
+    def execute(self, traj: BimanualTrajectory, *, record_every: int = 1, gripper: GripperParams | None = None,
+                grasp_only: tuple[Collection[int] | None, Collection[int] | None] = (None, None),
+                contact_solver_iterations: int | None = None, on_step: StepObserver | None = None
+                ) -> ExecutionResult:
         """Run a bimanual gripper trajectory from a fresh rebuild of ``state()``.
 
         Between trajectory frames t and t + 1 the tool poses are interpolated (linear position, slerped
@@ -260,10 +269,19 @@ class RopeWorld:
         with its pose and opening at frame t; one opening releases at frame t. Grippers still closed at
         the last frame release the rope at the end (listed in ``held_at_end``). Frames 0, every
         ``record_every``-th and the last are recorded; diagnostics are computed at every frame.
+        ``gripper``: grasp strength and geometry for this execution only (default: the world's).
+        ``grasp_only``: per gripper ("l", "r"), the capsules it may grasp (None: any between its
+        fingers), e.g. only a rope end, not a strand the end lies on. ``contact_solver_iterations``:
+        solver iterations in contact mode for this execution only (default ``sim``'s). ``on_step``:
+        called after every physics step (reads the poses each step: slower).
         """
         self._check_open()
         if record_every < 1:
             raise ValueError(f"record_every must be >= 1, got {record_every}")
+        if contact_solver_iterations is not None and contact_solver_iterations < 1:
+            raise ValueError(f"contact_solver_iterations must be >= 1, got {contact_solver_iterations}")
+        grip = self.gripper if gripper is None else gripper
+        allowed = [None if c is None else frozenset(int(i) for i in c) for c in grasp_only]
         self.reset(self.state())
         cid = self._cid
         n_frames = len(traj)
@@ -280,7 +298,7 @@ class RopeWorld:
         rec.frame(0, pos, quat, hmat_gt44[:, 0], opening_gt[:, 0], record=True)
         for g in range(2):
             if closed_gt[g, 0]:  # closed from the start: grasp with the default open gap
-                grasps.append(self._grasp(g, 0, hmat_gt44[g, 0], GRIPPER_OPEN, pos, quat, holds))
+                grasps.append(self._grasp(g, 0, hmat_gt44[g, 0], GRIPPER_OPEN, pos, quat, holds, grip, allowed[g]))
 
         n_steps = 0
         sub = self.sim.substeps
@@ -289,7 +307,8 @@ class RopeWorld:
         for t in range(n_frames - 1):
             for g in range(2):
                 if not closed_gt[g, t] and closed_gt[g, t + 1]:
-                    grasps.append(self._grasp(g, t, hmat_gt44[g, t], float(opening_gt[g, t]), pos, quat, holds))
+                    grasps.append(self._grasp(g, t, hmat_gt44[g, t], float(opening_gt[g, t]), pos, quat, holds,
+                                              grip, allowed[g]))
                 elif closed_gt[g, t] and not closed_gt[g, t + 1]:
                     self._release(holds[g])
             active = [g for g in range(2) if holds[g]]
@@ -309,6 +328,8 @@ class RopeWorld:
                                        maxForce=force, physicsClientId=cid)
                 self._physics_step(reanchor=False)
                 n_steps += 1
+                if on_step is not None:
+                    on_step(n_steps, *self._read_poses())
             pos, quat = self._read_poses()
             record = (t + 1) % record_every == 0 or t + 1 == n_frames - 1
             if not rec.frame(t + 1, pos, quat, hmat_gt44[:, t + 1], opening_gt[:, t + 1], record=record):
@@ -320,7 +341,7 @@ class RopeWorld:
                 for h in list(holds[g]):
                     target = hmat_gt44[g, t + 1] @ h.rel_44
                     lag = float(np.linalg.norm(pos[h.capsule] - target[:3, 3]))
-                    if lag > self.gripper.slip_distance:
+                    if lag > grip.slip_distance:
                         p.removeConstraint(h.constraint, physicsClientId=cid)
                         holds[g].remove(h)
                         slips.append(SlipEvent(GRIPPERS[g], t + 1, h.capsule))
@@ -330,7 +351,7 @@ class RopeWorld:
             # is held and either touches itself or is pulled hard (its held capsules lag behind).
             holding = any(holds[g] for g in range(2))
             self._set_contact_mode(holding and (rec.last_distance < contact_distance
-                                                or max_lag > self.sim.contact_mode_lag))
+                                                or max_lag > self.sim.contact_mode_lag), contact_solver_iterations)
             rec.contact_mode_frames += int(self._contact_mode)
         held_at_end = tuple(GRIPPERS[g] for g in range(2) if holds[g])
         for g in range(2):
@@ -367,12 +388,15 @@ class RopeWorld:
         return capsules_in_grasp_region(pos_l3, quat_l4, self.rope.link_length, hmat_44, gap, self.gripper)
 
     def _grasp(self, g: int, frame: int, hmat_44: np.ndarray, gap: float, pos_l3: np.ndarray,
-               quat_l4: np.ndarray, holds: list[list[_Hold]]) -> GraspEvent:
+               quat_l4: np.ndarray, holds: list[list[_Hold]], grip: GripperParams,
+               allowed: frozenset[int] | None) -> GraspEvent:
         self._release(holds[g])
-        picked = self.capsules_between_fingers(hmat_44, gap, pos_l3, quat_l4)
+        picked = capsules_in_grasp_region(pos_l3, quat_l4, self.rope.link_length, hmat_44, gap, grip)
+        if allowed is not None:
+            picked = [i for i in picked if i in allowed]
         inv = np.linalg.inv(hmat_44)
         rot_l33 = quat_to_matrix(quat_l4[picked]) if picked else np.zeros((0, 3, 3))
-        share = self.gripper.max_force / max(len(picked), 1)
+        share = grip.max_force / max(len(picked), 1)
         for k, idx in enumerate(picked):
             cap = np.eye(4)
             cap[:3, :3] = rot_l33[k]

@@ -35,9 +35,14 @@ def test_nn_evaluation_serial_and_pool_agree(tiny_library: DemoLibrary, tiny_lib
         assert [s.registration_cost for s in a.steps] == [s.registration_cost for s in b.steps]
     first = serial.episodes[0]
     assert first.success and first.actions == ("demo0-seg02",) and first.failure is None
+    # judged by the pull test, with the loose verdict kept beside it
+    pulled = first.steps[-1].pulled
+    assert pulled is not None and pulled.passed and first.loose_success and first.judged_by == "pull"
     assert serial.summary.n == 2
     write_result(serial, tmp_path / "r.json")
     back = read_result(tmp_path / "r.json")
     assert isinstance(back, EvaluationResult) and back.summary == serial.summary
     d = json.loads((tmp_path / "r.json").read_text())
     assert d["summary"]["n"] == 2 and len(d["episodes"]) == 2
+    assert d["loose_summary"]["successes"] >= d["summary"]["successes"] and d["judged_by"] == "pull"
+    assert d["episodes"][0]["steps"][-1]["pulled"]["passed"] is True

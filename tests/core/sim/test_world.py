@@ -209,3 +209,35 @@ def test_thick_figure_eight_rope_is_stable_when_carried() -> None:
         assert not res.misgrasp and not res.slips and not d.exploded and d.max_joint_gap < 4e-3, d
         w.settle()
         assert np.linalg.norm(w.nodes()[60, :2] - (nodes[60, :2] + [-0.25, 0.15])) < 0.03
+
+
+def test_a_grasp_can_be_limited_to_chosen_capsules_with_its_own_strength() -> None:
+    """The rope's first end lies across its own middle; a gripper closing on the end also holds the
+    strand underneath unless ``grasp_only`` restricts it to the end's capsules. A per-execution
+    ``gripper`` replaces the world's grasp force; ``on_step`` sees every physics step."""
+    r = OVERHAND_ROPE.radius
+    keys = np.array([(0.0, 0.03, 3 * r), (0.0, -0.1, r), (-0.3, -0.1, r), (-0.3, 0.0, r), (0.8, 0.0, r)])
+    dense = np.concatenate([np.linspace(a, b, 30, endpoint=False) for a, b in zip(keys[:-1], keys[1:], strict=True)])
+    with RopeWorld.from_nodes(OVERHAND_ROPE, np.concatenate([dense, keys[-1:]])) as w:
+        w.settle()
+        n = w.nodes()
+        tool = n[1].copy()
+        tool[2] = r  # fingertips at table level: the end and the strand it lies on are between the fingers
+        plan = MotionPlan(top_down(tool, np.pi / 2, GRIPPER_CLOSED), park("r"))
+        plan.move("l", [top_down(tool + [0, 0, 0.1], np.pi / 2, GRIPPER_CLOSED)])
+        traj = plan.trajectory()
+        start = w.state()
+        everything = w.execute(traj).grasps[0].capsules
+        assert {0, 1} <= set(everything) and max(everything) > 10  # the strand underneath too
+        w.reset(start)
+        steps: list[int] = []
+        only_end = w.execute(traj, grasp_only=([0, 1, 2, 3], None), on_step=lambda k, pos, quat: steps.append(k))
+        assert set(only_end.grasps[0].capsules) <= {0, 1, 2, 3} and only_end.grasps[0].capsules
+        assert steps == list(range(1, only_end.n_steps + 1))
+        assert only_end.held_at_end == ("l",) and not only_end.slips
+        w.reset(start)
+        from core.sim.params import GripperParams
+
+        weak = w.execute(traj, grasp_only=([0, 1, 2, 3], None), gripper=GripperParams(max_force=0.01))
+        assert weak.slips and weak.held_at_end == ()  # 10 mN cannot lift the end: it slips out
+        assert w.gripper.max_force == 0.6  # the world's own gripper is unchanged
