@@ -1,21 +1,14 @@
-"""What the labeling app needs to know about a task: its goal knot, action limit and rope.
-
-Taken from ``core.benchmark.tasks.TASKS`` when that module provides it; otherwise from the benchmark protocol
-(docs/design.md §8) written down here. ``perturbation_available()`` says whether ``core.benchmark.tasks.perturb``
-exists (then new executions start from a perturbed library start state).
-"""
+"""What the labeling app needs to know about a task: its goal knot, action limit, rope and how its
+actions are executed and judged (``core.benchmark.tasks.TASKS``, docs/design.md §8)."""
 
 from __future__ import annotations
 
-import importlib
-import logging
 from dataclasses import dataclass
-from types import ModuleType
 
 from core.benchmark.mdp import MDPParams
-from core.sim.params import FIGURE_EIGHT_ROPE, OVERHAND_ROPE, RopeParams
-
-log = logging.getLogger(__name__)
+from core.benchmark.tasks import TASKS
+from core.sim.params import RopeParams
+from core.sim.pull import PullParams
 
 
 @dataclass(frozen=True)
@@ -24,47 +17,26 @@ class TaskInfo:
     goal: str  # a core.knots.KnotType
     max_actions: int
     rope: RopeParams
+    pull: PullParams
 
     @property
     def mdp(self) -> MDPParams:
-        return MDPParams(rope=self.rope)
-
-
-_FALLBACK = {
-    "overhand": TaskInfo("overhand", "overhand", 5, OVERHAND_ROPE),
-    "figure_eight": TaskInfo("figure_eight", "figure_eight", 6, FIGURE_EIGHT_ROPE),
-}
-
-
-def _core_tasks() -> ModuleType | None:
-    try:
-        return importlib.import_module("core.benchmark.tasks")
-    except ImportError:
-        return None
+        """As benchmark episodes execute actions: a candidate ties the knot only if it survives the pull."""
+        return MDPParams(rope=self.rope, goal=self.goal, pull=self.pull)  # type: ignore[arg-type]
 
 
 def known_tasks() -> tuple[str, ...]:
-    module = _core_tasks()
-    specs = getattr(module, "TASKS", None) if module is not None else None
-    return tuple(specs) if specs else tuple(_FALLBACK)
+    return tuple(TASKS)
 
 
 def task_info(task: str) -> TaskInfo:
-    """The task's goal, action limit and rope; KeyError naming the known tasks if unknown."""
-    module = _core_tasks()
-    specs = getattr(module, "TASKS", None) if module is not None else None
-    if specs:
-        if task not in specs:
-            raise KeyError(f"unknown task {task!r}; known: {sorted(specs)}")
-        spec = specs[task]
-        fallback = _FALLBACK.get(task)
-        rope = getattr(spec, "rope", None) or (fallback.rope if fallback else OVERHAND_ROPE)
-        return TaskInfo(task, str(spec.goal), int(spec.max_actions), rope)
-    if task not in _FALLBACK:
-        raise KeyError(f"unknown task {task!r}; known: {sorted(_FALLBACK)}")
-    return _FALLBACK[task]
+    """The task's goal, action limit, rope and pull test; KeyError naming the known tasks if unknown."""
+    if task not in TASKS:
+        raise KeyError(f"unknown task {task!r}; known: {sorted(TASKS)}")
+    spec = TASKS[task]
+    return TaskInfo(task, str(spec.goal), int(spec.max_actions), spec.rope, spec.pull)
 
 
 def perturbation_available() -> bool:
-    module = _core_tasks()
-    return module is not None and callable(getattr(module, "perturb", None))
+    """New executions start from a perturbed library start state (``core.benchmark.tasks.perturb``)."""
+    return True
