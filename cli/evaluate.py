@@ -100,8 +100,9 @@ def evaluate_to_file(task: str, kind: str, library_path: str, model_path: str | 
     result = dataclasses.replace(result, extra={**result.extra, "key": key, "git_revision": git_revision()})
     out.parent.mkdir(parents=True, exist_ok=True)
     write_result(result, out)
-    print(f"{spec.label} on {task} {states_name} ({len(states)} episodes): {result.summary}; "
-          f"failures {result.failure_counts()}; {result.wall_seconds:.0f} s wall -> {out}")
+    print(f"{spec.label} on {task} {states_name} ({len(states)} episodes): {result.summary} "
+          f"(loose knots, the paper's criterion: {result.loose_summary}); failures {result.failure_counts()}; "
+          f"{result.wall_seconds:.0f} s wall -> {out}")
     return result
 
 

@@ -203,10 +203,14 @@ def cached_evaluation(out: Path, states: list[Any], indices: list[int],
 
 
 def _cell(d: dict[str, Any] | None) -> str:
+    """The pulled success rate with its interval, the loose one (the paper's criterion) beside it."""
     if d is None:
         return "not run"
     s = d["summary"]
-    return f"{100 * s['rate']:.0f}% [{100 * s['low']:.0f}, {100 * s['high']:.0f}] (n={s['n']})"
+    cell = f"{100 * s['rate']:.0f}% [{100 * s['low']:.0f}, {100 * s['high']:.0f}] (n={s['n']})"
+    if d.get("judged_by", "loose") == "loose":
+        return cell + " (loose only)"
+    return cell + f"; loose {100 * d['loose_summary']['rate']:.0f}%"
 
 
 def _n_searched(labels: Any) -> int:
@@ -218,9 +222,11 @@ def _n_searched(labels: Any) -> int:
 def render_report(tasks: list[str], table1: dict[str, dict[str, Any]], table2: dict[str, dict[str, list[Any]]],
                   notes: list[str], *, command: str = "", sources: Sequence[str] = (), revision: str = "") -> str:
     lines = ["# knotlab reproduction of Tables I and II", "",
-             "Success rate on the evaluation split with 95% Wilson intervals; the paper's numbers are given "
-             "for reference (their library and simulator, not ours). Cells say \"not run\" when nothing was "
-             "measured.", "", "## Table I", "",
+             "Success rate on the evaluation split with 95% Wilson intervals: a knot counts when it survives "
+             "the pull test (both ends pulled 20 cm apart, the goal under both closures; core/sim/pull.py); "
+             "\"loose\" is the paper's criterion (the classifier alone) for comparison. The paper's numbers "
+             "are given for reference (their library and simulator, not ours). Cells say \"not run\" when "
+             "nothing was measured.", "", "## Table I", "",
              "| Policy | " + " | ".join(f"{t} (ours) | {t} (paper)" for t in tasks) + " |",
              "|---|" + "---|---|" * len(tasks)]
     names = {"nn": "Nearest neighbour", "reactive": "Reactive", "reactive_ee": "Reactive, with EE feature",

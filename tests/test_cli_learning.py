@@ -17,7 +17,7 @@ from core.benchmark.evaluate import EpisodeResult, EvaluationResult, read_result
 def _result(policy: str, wins: list[bool]) -> dict:
     episodes = tuple(EpisodeResult(index=i, actions=("demo0-seg00",) * (2 if ok else 5), success=ok,
                                    failure=None if ok else "step_limit", final_knot="overhand" if ok else "unknot",
-                                   wall_seconds=3.0) for i, ok in enumerate(wins))
+                                   wall_seconds=3.0, loose_success=True) for i, ok in enumerate(wins))
     return EvaluationResult(policy=policy, task="overhand", states="eval", episodes=episodes, wall_seconds=9.0,
                             model_path=None if policy == "nn" else "runs/overhand/models/m.json").to_dict()
 
@@ -30,8 +30,8 @@ def test_report_tables_numbers_and_provenance(tmp_path: Path) -> None:
     md = render_report(["overhand"], table1, table2, ["overhand reactive: C=100, D=1 are the paper's values"],
                        command="knotlab report --task overhand", sources=["overhand: labels `l.h5`"],
                        revision="abc123")
-    assert "| Nearest neighbour | 25% [5, 70] (n=4) | 70% |" in md
-    assert "| Reactive | 75% [30, 95] (n=4) | 82% |" in md
+    assert "| Nearest neighbour | 25% [5, 70] (n=4); loose 100% | 70% |" in md  # every one tied loosely
+    assert "| Reactive | 75% [30, 95] (n=4); loose 100% | 82% |" in md
     assert "| Lookahead (width 3, depth 3) | not run | 88% |" in md  # never a number that was not measured
     assert "| 40 | 75.0% (50, 100) | 77.0% |" in md
     assert "| overhand | Reactive vs nearest neighbour | 2 | 0 | 0.5 (not significant) |" in md  # 2 of 2 discordant
