@@ -108,10 +108,10 @@ def run_label(args: argparse.Namespace) -> int:
     config = EpisodeConfig.for_task(task.name)
     try:
         if args.labeler == "expert":
-            from core.learning.expert import label_in_rounds
+            from core.learning.oracle_bootstrap import label_bootstrapped
 
-            label_in_rounds(library, config, n=args.n, every=args.rounds or args.n, seed=seed, params=expert,
-                            kept=kept, n_workers=common.workers(args), on_round=next_round, on_result=done)
+            label_bootstrapped(library, config, n=args.n, every=args.rounds or args.n, seed=seed, params=expert,
+                               kept=kept, n_workers=common.workers(args), on_round=next_round, on_result=done)
         elif args.bootstrap:
             from core.learning.oracle_bootstrap import label_bootstrapped
 

@@ -22,9 +22,11 @@ with its verdict (``CandidateRecord``), so training can see which candidates fai
 cached by (state, action): the rollout from the committed candidate is the next state's first
 simulation. Deterministic for a start state.
 
-DAgger-style starts (``policy_start``): run the current reactive policy from a drawn start and hand
-the expert the state at which the policy took its last action of a run that did not tie the knot
-(its failing or last action), with the actions left there, so that the labels cover the states the
+In rounds (``core.learning.oracle_bootstrap.label_bootstrapped``, as ``knotlab label --auto`` runs it),
+round 0 rolls out nearest neighbour from the drawn starts; every later round rolls out a bias + cost
+model trained on the rounds before and starts DAgger-style (``policy_start``): it runs that reactive
+policy from a drawn start and hands the expert the state at which the policy took its last action of
+a run that did not tie the knot, with the actions left there, so that the labels cover the states the
 policy itself reaches and where it goes wrong.
 """
 
@@ -32,8 +34,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
@@ -43,7 +44,7 @@ from core.benchmark.mdp import Outcome, Transition, observe
 from core.benchmark.policies import DecisionContext, NearestNeighbour, OutcomeCache, Policy, Reactive
 from core.demos.library import DemoLibrary
 from core.learning.features import FeatureExtractor
-from core.learning.labels import CandidateRecord, FailureRecord, LabelledRun, LabelledStep, LabelSet
+from core.learning.labels import CandidateRecord, FailureRecord, LabelledRun, LabelledStep
 from core.learning.oracle import OracleResult
 from core.learning.qmodel import QModel
 from core.sim.state import RopeState
@@ -193,33 +194,4 @@ class Expert:
         return state, self.config.max_actions - (len(episode.steps) - 1)
 
 
-def label_in_rounds(library_path: str, config: EpisodeConfig, *, n: int, every: int, seed: int,
-                    params: ExpertParams, kept: LabelSet, n_workers: int = 1,
-                    on_round: Callable[[int, range, bool], None] | None = None,
-                    on_result: Callable[[OracleResult], None] | None = None) -> list[OracleResult]:
-    """Label executions 0..n-1 not already in ``kept`` in DAgger-style rounds of ``every``: round 0 with
-    nearest-neighbour rollouts from the drawn starts; round r with a bias + cost model trained on the
-    runs below it as the rollout policy, each execution starting where that model's own run goes
-    wrong (``Expert.policy_start``). ``on_round(index, executions, with_model)`` before each round."""
-    from core.learning.oracle import label_many
-    from core.learning.oracle_bootstrap import labels_below, rounds, train_guide
-
-    done = {r.execution_id for r in kept.runs} | {f.execution_id for f in kept.failures
-                                                 if f.execution_id is not None}
-    results: list[OracleResult] = []
-    for index, ids in enumerate(rounds(n, every)):
-        if all(i in done for i in ids):
-            continue
-        so_far = LabelSet(
-            (*kept.runs, *(r.run for r in results if r.found)),
-            (*kept.failures, *(f for r in results if not r.found for f in r.run.failure_states)), config.task)
-        model = train_guide(library_path, labels_below(so_far, ids.start), task=config.task) if index else ""
-        if on_round:
-            on_round(index, ids, bool(model))
-        results += label_many(library_path, config, n=ids.stop, seed=seed,
-                              params=replace(params, rollout_model=model), n_workers=n_workers,
-                              skip=set(range(ids.start)) | done, on_result=on_result, dagger=bool(model))
-    return results
-
-
-__all__ = ["ROUND_SIZE", "TIER_NAMES", "Expert", "ExpertParams", "Judged", "label_in_rounds"]
+__all__ = ["ROUND_SIZE", "TIER_NAMES", "Expert", "ExpertParams", "Judged"]

@@ -1,4 +1,5 @@
-"""The bootstrapped oracle: label in rounds, each round guided by a Q-model trained on the rounds before.
+"""Labelling in rounds, each round guided by a Q-model trained on the rounds before (the bootstrapped
+oracle, and the judging expert's DAgger-style rounds).
 
 Executions 0..n-1 are labelled in rounds of ``every``: round 0 with the plain oracle (candidates in
 registration-cost order), round r with the oracle guided (``OracleParams.guide``) by a bias + cost
@@ -20,7 +21,7 @@ from dataclasses import replace
 from core.benchmark.evaluate import EpisodeConfig
 from core.demos.library import read_library
 from core.learning.labels import LabelSet
-from core.learning.oracle import OracleParams, OracleResult, label_many
+from core.learning.oracle import LabelerParams, OracleResult, label_many
 from core.learning.training import TrainConfig, train_model
 
 GUIDE_TRAINING = TrainConfig(feature_set="bias_cost", C=100.0, D=1.0)
@@ -51,12 +52,17 @@ def train_guide(library_path: str, labels: LabelSet, *, task: str) -> str:
 
 
 def label_bootstrapped(library_path: str, config: EpisodeConfig, *, n: int, every: int, seed: int,
-                       params: OracleParams, kept: LabelSet, n_workers: int = 1,
+                       params: LabelerParams, kept: LabelSet, n_workers: int = 1,
                        on_round: Callable[[int, range, bool], None] | None = None,
                        on_result: Callable[[OracleResult], None] | None = None) -> list[OracleResult]:
     """Label executions 0..n-1 not already in ``kept`` (a file being resumed) in rounds (module doc).
 
-    ``on_round(index, executions, guided)`` is called before each round that has work left."""
+    The model of the rounds before guides the oracle (``OracleParams.guide``) or, for the judging
+    expert (``ExpertParams``), judges its rollouts and picks where each execution starts
+    (``label_many(dagger=True)``). ``on_round(index, executions, guided)`` is called before each round
+    that has work left."""
+    from core.learning.expert import ExpertParams
+
     done = {r.execution_id for r in kept.runs} | {f.execution_id for f in kept.failures
                                                  if f.execution_id is not None}
     results: list[OracleResult] = []
@@ -69,8 +75,13 @@ def label_bootstrapped(library_path: str, config: EpisodeConfig, *, n: int, ever
         guide = train_guide(library_path, labels_below(so_far, ids.start), task=config.task)
         if on_round:
             on_round(index, ids, bool(guide))
-        results += label_many(library_path, config, n=ids.stop, seed=seed, params=replace(params, guide=guide),
-                              n_workers=n_workers, skip=set(range(ids.start)) | done, on_result=on_result)
+        guided: LabelerParams
+        if isinstance(params, ExpertParams):
+            guided, dagger = replace(params, rollout_model=guide), bool(guide)
+        else:
+            guided, dagger = replace(params, guide=guide), False
+        results += label_many(library_path, config, n=ids.stop, seed=seed, params=guided, n_workers=n_workers,
+                              skip=set(range(ids.start)) | done, on_result=on_result, dagger=dagger)
     return results
 
 
