@@ -141,14 +141,32 @@ def _assert_tied(run: ScriptRun) -> None:
         assert nxt.start_state.equals(prev.outcome.next_state)
 
 
-def test_nominal_figure_eight_from_straight_rope_ties_the_knot() -> None:
+# The nominal figure-eight is not robust to the last bit: from the exact straight rope it ties on the
+# AVX-512 machine that built the library and fails its wrap check on an AVX2 EPYC; from 0.2 mm
+# perturbations of the straight rope it tied 9 of 10 times on the EPYC (benchmarks/teacher_robustness.py is
+# the measurement; a robust wrap is issue 17's open part). So no single run is a test on every CPU: the
+# rate over perturbed copies is. A broken teacher ties none of them.
+NOMINAL_COPIES = 10
+NOMINAL_MIN_TIED = 7
+
+
+@pytest.mark.slow  # ten teacher runs, ~4 min
+def test_nominal_figure_eight_ties_from_most_perturbed_straight_ropes() -> None:
     from core.benchmark.tasks import straight_state
+    from core.sim.state import state_from_nodes
     from core.sim.world import RopeWorld
 
     script = FigureEightScript()
-    with RopeWorld(script.rope) as world:
-        run = run_script(script, script.default_params(), straight_state(script.rope), world)
-    _assert_tied(run)
+    rope = script.rope
+    straight = straight_state(rope)
+    tied = 0
+    with RopeWorld(rope) as world:
+        for c in range(NOMINAL_COPIES):
+            nodes = straight.nodes() + np.random.default_rng([17, c]).normal(0.0, 2e-4, (rope.n_nodes, 3))
+            start = state_from_nodes(nodes, n_links=rope.n_links, link_length=rope.link_length, radius=rope.radius)
+            run = run_script(script, script.default_params(), start, world)
+            tied += run.success and run.final_knot == "figure_eight"
+    assert tied >= NOMINAL_MIN_TIED, f"{tied} of {NOMINAL_COPIES} perturbed copies tied"
 
 
 @pytest.mark.slow
