@@ -199,6 +199,10 @@ class Candidate(Base):
     replay_grippers: Mapped[np.ndarray | None] = mapped_column(NumpyArray())
     replay_opening: Mapped[np.ndarray | None] = mapped_column(NumpyArray())
     replay_time: Mapped[np.ndarray | None] = mapped_column(NumpyArray())
+    # The pull test's verdict (core.sim.pull.PullVerdict.to_dict()) when the loose knot was the
+    # task's goal and nothing failed; None otherwise, and on rows simulated before the pull test.
+    pull_verdict: Mapped[dict[str, Any] | None]
+    pull_replay_from: Mapped[int | None] = mapped_column(Integer)  # first replay frame of the pull
     # Set when a labeler asked for the simulation; a pending candidate with it set is queued (and
     # is queued again after a restart).
     requested_at: Mapped[dt.datetime | None]

@@ -9,7 +9,8 @@ Lifecycle of an execution (status in brackets):
     commit(step, segment): the candidate must be of the current step and simulated without error
         and without a failure cause (a failing outcome is not an action an expert would take: mark
         the state as a failure instead) -> next step from the candidate's outcome state;
-        outcome is the task's goal knot -> [complete]; action limit used up -> [failed]
+        outcome ties the task's goal knot (its loose knot survives the pull test; rows simulated
+        before the pull test: the loose knot) -> [complete]; action limit used up -> [failed]
     failure(step): the expert judges the knot cannot be tied from here -> failure_states row, [failed]
     skip -> [abandoned];  resample: new initial state (only at step 0, nothing committed)
     undo: reverses the last of: commit, failure mark, skip (reopens the execution)
@@ -63,6 +64,7 @@ from server.labeling.views import (
     progress,
     steps_of,
     task_info_of,
+    ties,
 )
 
 log = logging.getLogger(__name__)
@@ -202,7 +204,7 @@ def commit(session: Session, ctx: LabelingContext, execution_id: int, body: Any,
         raise InvalidInput(f"the simulated outcome of {body.segment} is a failure ({candidate.failure_cause}): "
                            "choose another candidate, or mark the state as a failure instead")
     n_committed = sum(1 for s in steps_of(session, execution.id) if s.action is not None) + 1
-    reached = candidate.knot_type == info.goal
+    reached = ties(candidate, info.goal)  # the pull test's verdict (old rows: the loose knot)
     final = reached or n_committed >= execution.step_limit
     # Everything slow (ranking the next state) happens before the execution row is claimed.
     prepared = (ctx.preparer.take(step_key(execution.id), source=state_digest(candidate.outcome_state))

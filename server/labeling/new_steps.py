@@ -22,7 +22,7 @@ from server.labeling.libraries import LoadedLibrary, component_dict
 from server.labeling.prepared import PreparedStep, step_key
 from server.labeling.simulator import result_values, state_digest
 from server.labeling.task_info import TaskInfo, known_tasks, perturbation_available, task_info
-from server.labeling.views import candidate_public, candidates_of, step_scores, steps_of
+from server.labeling.views import candidate_public, candidates_of, step_scores, steps_of, ties
 
 if TYPE_CHECKING:
     from server.labeling.context import LabelingContext
@@ -94,7 +94,7 @@ def prepare_likely_next_step(ctx: LabelingContext, execution_id: int) -> None:
         if not requested or any(c.sim_status in (CandidateStatus.PENDING, CandidateStatus.RUNNING) for c in requested):
             return
         done = [c for c in requested if c.sim_status == CandidateStatus.DONE]
-        if any(c.knot_type == info.goal for c in done):
+        if any(ties(c, info.goal) for c in done):
             return
         progressing = [c for c in done if c.failure_cause is None]
         if not progressing:

@@ -8,8 +8,9 @@ Design:
   that) and queued work of a step that stopped being current can be dropped (``drop_step``).
 - Requests are served first come, first served; within a request, in rank order. A candidate that
   is queued or running is never queued twice.
-- Results are written by one writer thread: the candidate row gets status, outcome, outcome state
-  and the replay (float32, at most ``max_frames`` frames). A result is written only if its step
+- Results are written by one writer thread: the candidate row gets status, outcome, the pull
+  test's verdict, outcome state and the replay (float32, at most ``max_frames`` frames of the
+  action, then those of the pull). A result is written only if its step
   still holds the state it was computed from (undo + recommit, resample), compared by digest.
 - On a clean stop, running candidates go back to pending (still requested); after a crash the next
   start does the same (``reset_running``) and re-queues them (``LabelingService.recover``): the
@@ -94,6 +95,8 @@ def result_values(out: SimOutput) -> dict[str, Any]:
         "replay_grippers": out.replay_grippers_tg44,
         "replay_opening": out.replay_opening_tg,
         "replay_time": out.replay_time_t,
+        "pull_verdict": out.pull_verdict,
+        "pull_replay_from": out.replay_pull_from,
         "sim_seconds": out.sim_seconds,
         "updated_at": utcnow(),
     }

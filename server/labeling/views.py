@@ -1,6 +1,11 @@
 """What the labeling pages read: an execution's current step with its ranked candidates (and the
 newest model's Q-values for them), candidate and execution summaries, a candidate's replay frames.
 
+Does a candidate tie the knot (``judgement``)? As in benchmark episodes (``Outcome.reached``): its
+loose knot is the goal and the pull test confirms it (``Candidate.pull_verdict``). A row simulated
+before the pull test existed has no verdict: its goal loose knot counts, marked ``judged_by:
+"loose"``.
+
 Reads only; a missing execution, step or replay raises ``server.labeling.errors`` (404 / 409).
 """
 
@@ -8,13 +13,14 @@ from __future__ import annotations
 
 import logging
 from collections import Counter
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session, defer, joinedload
 
 from core.knots import analyze
+from core.sim.pull import PullVerdict
 from core.sim.state import RopeState
 from db.models import Candidate, CandidateStatus, Execution, Step
 from server.labeling.errors import Conflict, NotFound
@@ -25,6 +31,8 @@ if TYPE_CHECKING:
     from server.labeling.context import LabelingContext
 
 log = logging.getLogger(__name__)
+
+JudgedBy = Literal["pull", "loose"]
 
 # Candidate columns a listing leaves in the database (replays are large; has_replay says if there is one).
 UNSIMULATED_ARRAYS = (
@@ -47,8 +55,37 @@ def public_status(candidate: Candidate) -> str:
     return candidate.sim_status.value
 
 
+def judgement(candidate: Candidate, goal: str | None) -> tuple[bool | None, JudgedBy | None]:
+    """Does the simulated candidate tie ``goal`` (None: not simulated yet), and what decided it:
+    ``"pull"`` the pull test's verdict, ``"loose"`` the loose knot alone (a goal knot simulated
+    before the pull test), None nothing to test (a failure, or the loose knot is not the goal)."""
+    if candidate.sim_status != CandidateStatus.DONE:
+        return None, None
+    if candidate.failure_cause is not None or goal is None or candidate.knot_type != goal:
+        return False, None
+    if candidate.pull_verdict is None:
+        return True, "loose"
+    verdict = PullVerdict.from_dict(candidate.pull_verdict)
+    return verdict.goal == goal and verdict.passed, "pull"
+
+
+def ties(candidate: Candidate, goal: str | None) -> bool:
+    """Committing this candidate completes the execution."""
+    return bool(judgement(candidate, goal)[0])
+
+
+def pull_public(verdict: dict[str, Any] | None) -> dict[str, Any] | None:
+    """The pull test's verdict as the API shows it (lengths in metres)."""
+    if verdict is None:
+        return None
+    v = PullVerdict.from_dict(verdict)
+    return {"goal": v.goal, "passed": v.passed, "reason": v.reason, "knot_over": v.knot_over,
+            "knot_under": v.knot_under, "pulled_distance_m": v.pulled_distance, "distance_m": v.distance,
+            "slipped": v.slipped, "flips": v.flips, "failure": v.failure}
+
+
 def candidate_public(candidate: Candidate, goal: str | None, *, has_replay: bool = False) -> dict[str, Any]:
-    done = candidate.sim_status == CandidateStatus.DONE
+    reaches, judged_by = judgement(candidate, goal)
     return {
         "id": candidate.id,
         "step_id": candidate.step_id,
@@ -60,7 +97,9 @@ def candidate_public(candidate: Candidate, goal: str | None, *, has_replay: bool
         "knot_type": candidate.knot_type,
         "n_crossings": candidate.n_crossings,
         "failure_cause": candidate.failure_cause,
-        "reaches_goal": (candidate.failure_cause is None and candidate.knot_type == goal) if done else None,
+        "reaches_goal": reaches,
+        "judged_by": judged_by,
+        "pull": pull_public(candidate.pull_verdict) if candidate.sim_status == CandidateStatus.DONE else None,
         "error": candidate.error,
         "sim_seconds": candidate.sim_seconds,
         "has_replay": has_replay,
@@ -202,8 +241,10 @@ def replay(session: Session, execution_id: int, step_index: int, segment: str) -
     n = rope.shape[0]
     times = candidate.replay_time if candidate.replay_time is not None else np.arange(n) / 15.0
     opening = candidate.replay_opening if candidate.replay_opening is not None else np.zeros((n, 2))
+    pull_from = candidate.pull_replay_from
     return {
         "execution_id": execution_id, "step": step_index, "segment": segment, "n_frames": n,
+        "pull_from": pull_from if pull_from is not None and 0 < pull_from < n else None,
         "time": np.asarray(times, np.float64).round(4).tolist(),
         "rope": rope.round(5).tolist(),
         "gripper_hmats": np.asarray(candidate.replay_grippers, np.float64).round(5).tolist(),

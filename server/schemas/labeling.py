@@ -2,7 +2,8 @@
 
 Arrays travel as nested lists in metres: ``nodes`` (k, 3) rope polyline, ``cloud`` (n, 3) observed
 points; replays (t = frame) ``rope`` (t, k, 3), ``grippers`` (t, 2, 4, 4) tool frames of the l and r
-grippers, ``opening`` (t, 2) finger gaps, ``time`` (t,) seconds since the start of the segment.
+grippers, ``opening`` (t, 2) finger gaps, ``time`` (t,) seconds since the start of the segment; a
+candidate whose loose knot is the goal has the pull test's frames after the action's (``pull_from``).
 """
 
 from __future__ import annotations
@@ -74,6 +75,21 @@ class ResampleRequest(VersionedBody):
     seed: int | None = Field(None, ge=0, lt=2**31, description="New seed (default: the current seed + 1).")
 
 
+class PullPublic(BaseModel):
+    """The pull test of a candidate whose loose knot is the goal (``core.sim.pull.PullVerdict``)."""
+
+    goal: str
+    passed: bool = Field(description="The knot survived: both ends pulled apart, still the goal under both closures.")
+    reason: str | None = Field(description="Why it did not pass (null: it passed).")
+    knot_over: str = Field(description="The pulled rope's knot, closed over everything.")
+    knot_under: str = Field(description="The pulled rope's knot, closed under everything.")
+    pulled_distance_m: float = Field(description="How far the ends were pulled apart while held.")
+    distance_m: float = Field(description="How far the test pulls them apart.")
+    slipped: bool = Field(description="A gripper lost its end before the pull was complete.")
+    flips: int = Field(description="Strand pass-throughs during the pull.")
+    failure: str | None = Field(description="The pull's simulation failed (exploded).")
+
+
 class CandidatePublic(BaseModel):
     id: int
     rank: int
@@ -84,7 +100,13 @@ class CandidatePublic(BaseModel):
     knot_type: str | None
     n_crossings: int | None
     failure_cause: str | None = Field(description="misgrasp, infeasible, off_table, ... (null: no failure).")
-    reaches_goal: bool | None = Field(description="Did the simulated outcome tie the task's knot (null: unknown).")
+    reaches_goal: bool | None = Field(
+        description="Does the simulated outcome tie the task's knot (committing it completes the execution; null: "
+        "not simulated): its loose knot is the goal and survives the pull test.")
+    judged_by: Literal["pull", "loose"] | None = Field(
+        description="pull: the pull test decided reaches_goal; loose: the loose knot alone (a goal knot simulated "
+        "before the pull test); null: nothing to test (not simulated, a failure, or the loose knot is not the goal).")
+    pull: PullPublic | None = Field(description="The pull test (null: not pulled).")
     error: str | None
     sim_seconds: float | None
     has_replay: bool
@@ -134,6 +156,7 @@ class Replay(BaseModel):
     step: int
     segment: str
     n_frames: int
+    pull_from: int | None = Field(None, description="Frames from this index on replay the pull test (null: none).")
     grippers: list[str] = ["l", "r"]
     time: list[float]
     rope: list[list[list[float]]]

@@ -12,9 +12,11 @@ page moves on to another execution (without reloading viser). Such a client's pa
 page's first execution: after a server restart it shows that one until the page plays a candidate
 (``play`` addresses the view key and rebinds it).
 
-Playback. ``play`` loads a candidate's replay (rope nodes, gripper poses and openings, frame times)
-and animates it at real speed in the client's scene, interpolating between the stored frames; the
-client's GUI gets a frame slider (scrub: pauses) and play/pause buttons, which the API drives too.
+Playback. ``play`` loads a candidate's replay (rope nodes, gripper poses and openings, frame times;
+the action, then the pull test's frames if it was pulled) and animates it at real speed in the
+client's scene, interpolating between the stored frames; the client's GUI gets a frame slider
+(scrub: pauses), play/pause buttons, which the API drives too, and a label saying which frames are
+the pull.
 
 The connection path is read from viser's websocket server (``_live_connections``, private in viser
 1.1.1: its public API, ``ViserServer.get_clients()`` and ``ClientHandle``, says nothing of a client's
@@ -71,6 +73,7 @@ class Player:
     rope_tk3: np.ndarray
     hmats_tg44: np.ndarray
     opening_tg: np.ndarray
+    pull_from: int | None = None  # frames from here on are the pull test's
     t: float = 0.0
     playing: bool = True
     speed: float = 1.0
@@ -242,7 +245,7 @@ class ViewerBridge:
             player = Player(segment=segment, step=step, times_t=np.asarray(replay["time"], np.float64),
                             rope_tk3=np.asarray(replay["rope"], np.float64),
                             hmats_tg44=np.asarray(replay["gripper_hmats"], np.float64),
-                            opening_tg=np.asarray(replay["opening"], np.float64))
+                            opening_tg=np.asarray(replay["opening"], np.float64), pull_from=replay["pull_from"])
             with view.lock:
                 view.execution_id = execution_id
                 scene = view.client.scene
@@ -289,8 +292,10 @@ class ViewerBridge:
         n = len(player.times_t)
         slider = gui.add_slider("Frame", min=0, max=max(n - 1, 1), step=1, initial_value=0)
         play = gui.add_button("Play / pause")
-        view.gui = {"slider": slider, "play": play, "label": gui.add_markdown(f"**{player.segment}**, step "
-                                                                               f"{player.step}")}
+        label = f"**{player.segment}**, step {player.step}"
+        if player.pull_from is not None:
+            label += f"; frames {player.pull_from}–{n - 1}: the pull test"
+        view.gui = {"slider": slider, "play": play, "label": gui.add_markdown(label)}
         client_id = view.client.client_id
 
         @slider.on_update

@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 from alembic.autogenerate import compare_metadata
 from alembic.runtime.migration import MigrationContext
-from sqlalchemy import inspect
+from sqlalchemy import inspect, select, text
 
 from db.migrate import current_revision, downgrade, head_revision, upgrade_to_head
-from db.models import Base
-from db.session import create_db_engine
+from db.models import Base, Candidate
+from db.session import create_db_engine, create_session_factory
+from tests.db.sample_data import populate
 
 
 def _diffs(url: str) -> list:
@@ -49,3 +51,59 @@ def test_upgrade_downgrade_upgrade(tmp_path: Path) -> None:
     upgrade_to_head(url)
     assert current_revision(url) == head_revision()
     assert _diffs(url) == []
+
+
+def test_0004_adds_the_pull_verdict_and_keeps_the_candidates(tmp_path: Path) -> None:
+    """Candidates simulated before the pull test survive the migration, with no verdict (NULL)."""
+    url = f"sqlite:///{tmp_path / 'm.db'}"
+    upgrade_to_head(url)
+    engine = create_db_engine(url)
+    try:
+        with create_session_factory(engine)() as session:
+            populate(session)
+            session.commit()
+    finally:
+        engine.dispose()
+
+    def candidates() -> list[tuple]:
+        engine = create_db_engine(url)
+        try:
+            with engine.connect() as connection:
+                return connection.execute(text(
+                    "SELECT id, step_id, segment_name, sim_status, knot_type, failure_cause FROM candidates ORDER BY id"
+                )).all()
+        finally:
+            engine.dispose()
+
+    def columns() -> set[str]:
+        engine = create_db_engine(url)
+        try:
+            return {c["name"] for c in inspect(engine).get_columns("candidates")}
+        finally:
+            engine.dispose()
+
+    before = candidates()
+    assert len(before) > 10
+    downgrade(url, "0003")
+    assert current_revision(url) == "0003"
+    assert not {"pull_verdict", "pull_replay_from"} & columns()
+    assert candidates() == before
+    upgrade_to_head(url)
+    assert {"pull_verdict", "pull_replay_from"} <= columns()
+    assert candidates() == before
+    engine = create_db_engine(url)
+    try:
+        with create_session_factory(engine)() as session:
+            rows = list(session.scalars(select(Candidate)))
+            assert rows and all(c.pull_verdict is None and c.pull_replay_from is None for c in rows)
+            # an old row keeps its data and gets a verdict like a new one
+            rows[0].pull_verdict = {"goal": "overhand", "passed": True}
+            session.commit()
+        with engine.connect() as connection:
+            stored = connection.execute(text("SELECT pull_verdict FROM candidates WHERE id = :i"),
+                                        {"i": rows[0].id}).scalar_one()
+            assert json.loads(stored) == {"goal": "overhand", "passed": True}
+            assert connection.execute(text("SELECT count(*) FROM candidates WHERE pull_verdict IS NULL")).scalar_one() \
+                == len(before) - 1
+    finally:
+        engine.dispose()

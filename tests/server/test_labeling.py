@@ -119,7 +119,11 @@ def test_full_execution_to_the_knot(lab: TestClient, db_url: str, tmp_path: Path
         for before, after in zip(steps[:-1], steps[1:], strict=True):
             chosen = next(c for c in before.candidates if c.segment_name == before.action)
             assert chosen.sim_status == "done" and np.array_equal(chosen.outcome_state, after.state)
-            assert chosen.replay_rope.dtype == np.float32 and chosen.replay_rope.shape[0] <= 60
+            assert chosen.replay_rope.dtype == np.float32
+            # the action's frames, then (the loose knot was the goal: pulled) the pull test's
+            assert (chosen.pull_replay_from is not None) == bool(before.result_is_knot)
+            n_action = chosen.pull_replay_from or chosen.replay_rope.shape[0]
+            assert n_action <= 60 and chosen.replay_rope.shape[0] - n_action <= 30
             assert chosen.replay_grippers.shape[1:] == (2, 4, 4) and chosen.replay_opening.shape[1] == 2
         assert session.query(Candidate).filter(Candidate.sim_status == "done").count() == 3
 
