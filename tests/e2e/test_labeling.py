@@ -103,6 +103,12 @@ def test_label_an_execution_to_the_knot_with_the_keyboard(labeling_server: LiveS
             page.wait_for_timeout(1500)  # a few rendered frames
             assert not_blank(viewer.screenshot()), "the viser view is blank"
             screenshot(page, "label-step0")
+        if index == 2:  # it ties the knot: the pull test's verdict beside it, the pull after the action
+            item = page.locator(f'#candidates li[data-segment="{segment}"]')
+            expect(item.locator(".pull")).to_have_text("overhand — survives the pull")
+            page.keyboard.press("End")
+            expect(page.locator("#replay-part")).to_have_text("pull test")
+            screenshot(page, "label-pull")
         page.keyboard.press("Enter")
     expect(page.locator("#knot-banner")).to_contain_text("Knot tied", timeout=30_000)
     expect(page.locator("#execution-status")).to_have_text("complete")

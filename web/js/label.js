@@ -23,6 +23,7 @@ const state = {
 
 const player = new Player({
   frameLabel: $("frame-label"),
+  part: $("replay-part"),
   scrub: $("scrub"),
   playButton: $("play"),
   speed: $("speed"),
@@ -37,9 +38,14 @@ const player = new Player({
 function normalizeCandidate(c, i = 0) {
   const status = c.status ?? "pending"; // pending (not requested), queued, running, done, error
   const failure = c.failure_cause ?? null;
+  const pull = c.pull ?? null; // the pull test of a loose goal knot (null: not pulled)
   let kind = "pending";
   if (status === "error") kind = "error";
-  else if (status === "done") kind = c.reaches_goal ? "knot" : failure ? (/grasp/i.test(failure) ? "misgrasp" : "infeasible") : "progress";
+  else if (status === "done") {
+    if (c.reaches_goal) kind = "knot";
+    else if (failure) kind = /grasp/i.test(failure) ? "misgrasp" : "infeasible";
+    else kind = pull && !pull.passed ? "loose" : "progress";
+  }
   return {
     id: c.id,
     segment: c.segment,
@@ -50,6 +56,8 @@ function normalizeCandidate(c, i = 0) {
     knot: c.knot_type ?? null,
     failure,
     crossings: c.n_crossings ?? null,
+    pull,
+    judgedBy: c.judged_by ?? null, // "pull", "loose" (simulated before the pull test), null
     // Q-values of the newest trained model, when the API provides them (q_value / model_pick).
     q: c.q_value ?? null,
     modelPick: Boolean(c.model_pick),
@@ -104,7 +112,42 @@ function fmtCost(x) {
   return x === null || x === undefined ? "" : Number(x).toFixed(3);
 }
 
-const OUTCOME_TEXT = { knot: "knot", progress: "progress", misgrasp: "misgrasp", infeasible: "infeasible", error: "error" };
+const OUTCOME_TEXT = { knot: "knot", loose: "pull fails", progress: "progress", misgrasp: "misgrasp", infeasible: "infeasible", error: "error" };
+
+const cm = (metres) => Math.round(100 * metres);
+
+// Why a loose goal knot did not survive the pull test (core.sim.pull.PullVerdict.reason, in words).
+function pullFailure(p) {
+  if (p.failure) return `the pull failed (${p.failure})`;
+  if (p.slipped) return `slipped after ${cm(p.pulled_distance_m)} of ${cm(p.distance_m)} cm`;
+  if (p.flips) return `strands passed through each other when pulled (${p.flips}×)`;
+  const over = p.knot_over !== p.goal;
+  const under = p.knot_under !== p.goal;
+  if (over && under) return `falls apart when pulled: ${p.knot_over === p.knot_under ? p.knot_over : `${p.knot_over} closed over, ${p.knot_under} closed under`}`;
+  if (under) return `falls apart when pulled: ${p.knot_under} under the other closure`;
+  if (over) return `falls apart when pulled: ${p.knot_over} closed over the top`;
+  return p.reason ?? "does not pass the pull";
+}
+
+/** The knot a candidate ties, beside the pull test's verdict: [text, class, title], or null when
+ * its loose knot is not the goal (nothing was pulled). */
+function pullVerdict(c) {
+  const p = c.pull;
+  if (!p) {
+    if (c.kind === "knot" && c.judgedBy === "loose") return [`${c.knot} (loose; simulated before the pull test)`, "untested", "judged by the loose knot alone"];
+    return null;
+  }
+  const title = `pulled ${cm(p.pulled_distance_m)} of ${cm(p.distance_m)} cm apart: ${p.knot_over} closed over, ${p.knot_under} closed under`;
+  if (p.passed) return [`${c.knot} — survives the pull`, "passed", title];
+  return [`${c.knot} (loose) — ${pullFailure(p)}`, "failed", `${title}${p.reason ? ` (${p.reason})` : ""}`];
+}
+
+function pullSpan(c) {
+  const verdict = c.status === "done" ? pullVerdict(c) : null;
+  if (!verdict) return c.kind === "knot" && c.knot ? el("span", {}, c.knot) : null;
+  const [text, kind, title] = verdict;
+  return el("span", { class: `pull ${kind}`, title, dataset: { pull: kind } }, text);
+}
 
 function candidateItem(c, index) {
   const selected = index === state.selected;
@@ -116,7 +159,7 @@ function candidateItem(c, index) {
   const meta = el("span", { class: "meta" },
     outcome,
     c.crossings !== null && !busy ? el("span", { title: "crossings after the action" }, `${c.crossings} crossings`) : null,
-    c.kind === "knot" && c.knot ? el("span", {}, c.knot) : null,
+    pullSpan(c),
     c.failure && c.kind !== "knot" ? el("span", {}, c.failure) : null,
     c.q !== null ? el("span", { class: "q", title: "Q-value of the trained model" }, `Q ${Number(c.q).toFixed(2)}`) : null,
     c.modelPick ? el("span", { class: "model-pick", title: "the trained model would choose this one" }, "model's pick") : null,

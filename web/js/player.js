@@ -1,5 +1,6 @@
 // Replay of a candidate: the viser view (an <iframe> of the app's viser server, this page's own
-// client scene) plus the play / pause / scrub controls under it.
+// client scene) plus the play / pause / scrub controls under it. A candidate whose loose knot is the
+// goal replays the action, then the pull test (frames from ``pull_from`` on; ``part`` says which).
 //
 // The timeline is kept here (frame index, playing, speed) and the viewer is told what to show:
 //   - viser: the server's viewer endpoints bind this page's viser client to the execution and play
@@ -12,10 +13,11 @@ import { authUrl, el, get, post } from "./api.js";
 const GRIPPER_COLORS = ["#e0457b", "#2f9be0"]; // l, r
 
 export class Player {
-  constructor({ frameLabel, scrub, playButton, speed, viewer, placeholder }) {
-    Object.assign(this, { frameLabel, scrub, playButton, speedSelect: speed, viewerBox: viewer, placeholder });
-    this.replay = null; // {n_frames, time, rope, gripper_hmats, opening}
+  constructor({ frameLabel, part, scrub, playButton, speed, viewer, placeholder }) {
+    Object.assign(this, { frameLabel, part, scrub, playButton, speedSelect: speed, viewerBox: viewer, placeholder });
+    this.replay = null; // {n_frames, time, rope, gripper_hmats, opening, pull_from}
     this.frame = 0;
+    this.clock = 0; // replay time (s) while playing
     this.playing = false;
     this.viser = null; // {url, client, ...} from GET /api/viewer
     this.iframe = null;
@@ -108,6 +110,7 @@ export class Player {
     this.scrub.value = 0;
     this.scrub.disabled = true;
     this.frameLabel.textContent = "—";
+    this.showPart();
     this.draw();
   }
 
@@ -121,6 +124,7 @@ export class Player {
     this.autoplay = true;
     delete document.body.dataset.replay;
     this.frameLabel.textContent = "loading…";
+    this.showPart();
     let replay = null;
     try {
       replay = await loadReplay();
@@ -151,6 +155,7 @@ export class Player {
     if (!this.replay) return;
     if (this.frame >= this.replay.n_frames - 1) this.frame = 0;
     this.playing = true;
+    this.clock = this.timeAt(this.frame);
     this.playButton.textContent = "❚❚ Pause";
     this.playButton.setAttribute("aria-pressed", "true");
     this.lastTick = performance.now();
@@ -183,19 +188,31 @@ export class Player {
     this.show();
   }
 
-  frameSeconds() {
+  hasTimes() {
     const t = this.replay?.time;
-    if (t && t.length > 1) return (t[t.length - 1] - t[0]) / (t.length - 1);
-    return 1 / 20;
+    return Boolean(t && t.length === this.replay.n_frames && t.length > 1);
+  }
+
+  timeAt(frame) {
+    return this.hasTimes() ? this.replay.time[Math.round(frame)] : frame / 20;
   }
 
   tick(now) {
     if (!this.playing || !this.replay) return;
     const dt = (now - this.lastTick) / 1000;
     this.lastTick = now;
-    // Replays are subsampled to a few dozen frames of a motion lasting several seconds: play them at
-    // real time times the chosen speed.
-    this.frame += (dt * this.speed) / this.frameSeconds();
+    // Replays are subsampled to a few dozen frames of a motion lasting several seconds, not evenly
+    // (the pull's frames are closer): play them by their times, real time times the chosen speed,
+    // as the viser view does.
+    this.clock += dt * this.speed;
+    if (this.hasTimes()) {
+      const t = this.replay.time;
+      let i = Math.max(0, Math.floor(this.frame));
+      while (i + 1 < t.length && t[i + 1] <= this.clock) i++;
+      this.frame = i;
+    } else {
+      this.frame = this.clock * 20;
+    }
     const last = this.replay.n_frames - 1;
     if (this.frame >= last) {
       this.frame = last;
@@ -214,7 +231,25 @@ export class Player {
     const t = this.replay.time?.[i];
     this.frameLabel.textContent = `${i + 1}/${this.replay.n_frames}${t !== undefined ? ` · ${t.toFixed(1)} s` : ""}`;
     document.body.dataset.frame = String(i);
+    this.showPart(i);
     this.draw();
+  }
+
+  /** Which part of the replay frame ``i`` shows: the action or the pull test (only said for a
+   * replay that has a pull). */
+  showPart(i = null) {
+    if (!this.part) return;
+    const from = this.replay?.pull_from ?? null;
+    if (from === null || i === null) {
+      this.part.textContent = "";
+      this.part.removeAttribute("title");
+      delete this.part.dataset.part;
+      return;
+    }
+    const pulling = i >= from;
+    this.part.textContent = pulling ? "pull test" : "action";
+    this.part.dataset.part = pulling ? "pull" : "action";
+    this.part.title = `frames 1–${from}: the action; ${from + 1}–${this.replay.n_frames}: the pull test (both ends pulled apart)`;
   }
 
   // ------------------------------------------------------------ canvas fallback
