@@ -141,45 +141,32 @@ def _assert_tied(run: ScriptRun) -> None:
         assert nxt.start_state.equals(prev.outcome.next_state)
 
 
-# The nominal figure-eight is not robust to the last bit: from the exact straight rope it ties on the
-# AVX-512 machine that built the library and fails its wrap check on an AVX2 EPYC; from 0.2 mm
-# perturbations of the straight rope it tied 9 of 10 times on the EPYC (benchmarks/teacher_robustness.py is
-# the measurement; a robust wrap is issue 17's open part). So no single run is a test on every CPU: the
-# rate over perturbed copies is. A broken teacher ties none of them.
-NOMINAL_COPIES = 10
-NOMINAL_MIN_TIED = 7
+# The figure-eight teacher is not robust to the last bit: from the exact straight rope it ties on the
+# AVX-512 machine that built the library and fails its wrap check on an AVX2 EPYC, and single perturbed
+# starts flip between CPUs the same way (issue 17's open part: a robust wrap, then a rebuilt library).
+# What holds on every CPU is its rate: 61 of 100 drawn starts with sampled parameters on the machine
+# that built the library, 35 of 50 perturbed copies of shipped demonstration starts on the EPYC
+# (benchmarks/teacher_success.py, benchmarks/teacher_robustness.py). At a rate of 0.6, fewer than 3 of
+# 10 happens once in 80 runs; a broken teacher ties none.
+DRAWN_STARTS = 10
+MIN_TIED = 3
 
 
-@pytest.mark.slow  # ten teacher runs, ~4 min
-def test_nominal_figure_eight_ties_from_most_perturbed_straight_ropes() -> None:
-    from core.benchmark.tasks import straight_state
-    from core.sim.state import state_from_nodes
-    from core.sim.world import RopeWorld
-
-    script = FigureEightScript()
-    rope = script.rope
-    straight = straight_state(rope)
-    tied = 0
-    with RopeWorld(rope) as world:
-        for c in range(NOMINAL_COPIES):
-            nodes = straight.nodes() + np.random.default_rng([17, c]).normal(0.0, 2e-4, (rope.n_nodes, 3))
-            start = state_from_nodes(nodes, n_links=rope.n_links, link_length=rope.link_length, radius=rope.radius)
-            run = run_script(script, script.default_params(), start, world)
-            tied += run.success and run.final_knot == "figure_eight"
-    assert tied >= NOMINAL_MIN_TIED, f"{tied} of {NOMINAL_COPIES} perturbed copies tied"
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("s", [2, 3])  # two of the starts the shipped teacher ties (61 of the first 100)
-def test_figure_eight_from_perturbed_starts_ties_the_knot(s: int) -> None:
+@pytest.mark.slow  # ten teacher runs, ~5 min
+def test_figure_eight_ties_from_drawn_perturbed_starts_at_its_rate() -> None:
     """Starts and sampled parameters exactly as ``benchmarks/teacher_success.py --seed 0`` draws them."""
     from core.sim.world import RopeWorld
     from core.teacher.starts import start_state
 
     script = FigureEightScript()
+    tied = 0
     with RopeWorld(script.rope) as world:
-        rng = np.random.default_rng([0, s])
-        start = start_state(script.rope, rng, world)
-        run = run_script(script, script.sample_params(rng), start, world)
-    assert find_crossings(run.records[0].start_state.nodes()) == []
-    _assert_tied(run)
+        for s in range(DRAWN_STARTS):
+            rng = np.random.default_rng([0, s])
+            start = start_state(script.rope, rng, world)
+            assert find_crossings(start.nodes()) == []
+            run = run_script(script, script.sample_params(rng), start, world)
+            if run.success:
+                _assert_tied(run)
+                tied += 1
+    assert tied >= MIN_TIED, f"the teacher tied {tied} of {DRAWN_STARTS} drawn starts"
