@@ -12,7 +12,8 @@ import os
 import sys
 
 COMMAND_MODULES = [
-    "cli.serve", "cli.export", "cli.label", "cli.train", "cli.evaluate", "cli.report", "cli.library", "cli.state_sets",
+    "cli.serve", "cli.export", "cli.label", "cli.train", "cli.evaluate", "cli.report", "cli.study", "cli.library",
+    "cli.state_sets",
 ]
 
 

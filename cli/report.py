@@ -158,14 +158,19 @@ def eval_path(run_dir: Path, row: str, model: str | None, n: int) -> Path:
     return run_dir / "eval" / (f"{row}_eval{n}.json" if model is None else f"{row}_{Path(model).stem}_eval{n}.json")
 
 
+def states_tag(states_name: str) -> str:
+    """The states' name as it appears in evaluation file names: ``eval``, ``holdout``, ``seed5``."""
+    return states_name.replace(":", "")
+
+
 def cached_evaluation(out: Path, states: list[Any], indices: list[int],
-                       evaluate_states: Callable[..., Any], *, key: dict[str, Any]) -> None:
-    """Make ``out`` (``<row>_eval{n}.json``, the first ``n`` states) unless it holds an evaluation with
+                       evaluate_states: Callable[..., Any], *, key: dict[str, Any], states_name: str = "eval") -> None:
+    """Make ``out`` (``<row>_<states>{n}.json``, the first ``n`` states) unless it holds an evaluation with
     this ``key`` (``cli.evaluate.evaluation_key``), from evaluations with the same key where possible:
     episodes are deterministic per state, so the first ``n`` episodes of a longer run are the episodes
     of an ``n``-state run, and a shorter run needs only its remaining states evaluated. A file with
     another key (another model, library, code, CPU, ...) is evaluated afresh, never re-published.
-    ``evaluate_states(states, indices, "eval", path)``."""
+    ``evaluate_states(states, indices, states_name, path)``."""
     from core.benchmark.evaluate import EvaluationResult, read_result, write_result
 
     def same_key(path: Path) -> bool:
@@ -174,7 +179,8 @@ def cached_evaluation(out: Path, states: list[Any], indices: list[int],
     if out.exists() and same_key(out):
         return
     n = len(states)
-    prefix = out.stem.rsplit("_eval", 1)[0] + "_eval"
+    tag = "_" + states_tag(states_name)
+    prefix = out.stem.rsplit(tag, 1)[0] + tag
     sizes = {int(p.stem[len(prefix):]): p for p in out.parent.glob(f"{prefix}*.json")
              if p.stem[len(prefix):].isdigit() and p != out and same_key(p)}
     larger = [size for size in sizes if size > n]
@@ -189,12 +195,12 @@ def cached_evaluation(out: Path, states: list[Any], indices: list[int],
         source = read_result(source_path)
         rest_path = out.with_name(f".{out.stem}.rest.json")
         done = len(source.episodes)
-        rest = evaluate_states(states[done:], indices[done:], "eval", rest_path)
+        rest = evaluate_states(states[done:], indices[done:], states_name, rest_path)
         rest_path.unlink()
         episodes = (*source.episodes, *rest.episodes)
         extra = {**source.extra, "extends": source_path.name}
     else:
-        evaluate_states(states, indices, "eval", out)
+        evaluate_states(states, indices, states_name, out)
         return
     # wall_seconds: the sum over the kept episodes (they ran in different processes or sessions)
     write_result(EvaluationResult(policy=source.policy, task=source.task, states=source.states, episodes=episodes,

@@ -7,7 +7,7 @@ labeling page shows an expert exactly that. This automatic expert does the same 
 an execution:
 
 1. Simulate the ``n_candidates`` lowest cheap-registration-cost candidates (plain cost order, as the
-   labeling page lists them). Each outcome is a *verdict*: it ties the goal (the task's pulled goal
+   labeling page lists them), stopping at the first that ties the goal (no later one can be better). Each outcome is a *verdict*: it ties the goal (the task's pulled goal
    test, ``Outcome.reached``), it fails (misgrasp, off the table, ...), or it leaves an intermediate rope.
 2. Judge the intermediate outcomes by looking further ahead: for the ``n_rollouts`` cheapest of them
    (when actions remain) the *rollout policy* acts greedily from the outcome for the actions left:
@@ -125,7 +125,10 @@ class Expert:
         return None
 
     def judge(self, state: RopeState, cloud_n3: np.ndarray, *, remaining: int) -> list[Judged]:
-        """The ``n_candidates`` cheapest candidates, simulated and judged, in cost order."""
+        """The ``n_candidates`` cheapest candidates, simulated and judged, in cost order, up to the first
+        that ties the goal: it is the best (ties now rank first, ties go to the lower cost), so the rest
+        would not change the label and are not simulated (a third of the simulations of an overhand
+        execution, with their pull tests)."""
         cost_a = self.extractor.costs(cloud_n3)
         order = np.lexsort((np.arange(len(cost_a)), cost_a))[: self.params.n_candidates]
         judged: list[Judged] = []
@@ -145,6 +148,8 @@ class Expert:
                     if more is not None:
                         tier, to_goal = 2, 1.0 + more
             judged.append(Judged(a, rank, float(cost_a[a]), out, tier, to_goal))
+            if tier == 3:
+                break
         return judged
 
     def label(self, start: RopeState, *, execution_id: int = 0, seed: int | None = None,

@@ -24,9 +24,13 @@ def test_expert_labels_the_best_candidate_and_keeps_every_verdict(tiny_library: 
     assert [s.action for s in result.run.steps] == ["demo0-seg01", "demo0-seg02"]
     assert [s.action for s in again.run.steps] == [s.action for s in result.run.steps]
     assert again.n_simulations == 0  # every outcome came from the cache: deterministic and reused
+    first, last = result.run.steps
+    assert len(first.candidates) == 4  # no candidate ties at once: all four judged
+    # the first candidate that ties is the label, and no more are simulated after it
+    assert 1 <= len(last.candidates) <= 4 and last.candidates[-1].segment == last.action
     for step in result.run.steps:
-        assert len(step.candidates) == 4 and step.labeler == "expert"
-        assert [c.rank for c in step.candidates] == [0, 1, 2, 3]
+        assert step.labeler == "expert"
+        assert [c.rank for c in step.candidates] == list(range(len(step.candidates)))
         assert all(c.knot_type for c in step.candidates)  # each one simulated, with its verdict
 
 
