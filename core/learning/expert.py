@@ -7,8 +7,9 @@ labeling page shows an expert exactly that. This automatic expert does the same 
 an execution:
 
 1. Simulate the ``n_candidates`` lowest cheap-registration-cost candidates (plain cost order, as the
-   labeling page lists them), stopping at the first that ties the goal (no later one can be better). Each outcome is a *verdict*: it ties the goal (the task's pulled goal
-   test, ``Outcome.reached``), it fails (misgrasp, off the table, ...), or it leaves an intermediate rope.
+   labeling page lists them), stopping at the first that ties the goal (no later one can be better).
+   Each outcome is a *verdict*: it ties the goal (the task's pulled goal test, ``Outcome.reached``), it
+   fails (misgrasp, off the table, ...), or it leaves an intermediate rope.
 2. Judge the intermediate outcomes by looking further ahead: for the ``n_rollouts`` cheapest of them
    (when actions remain) the *rollout policy* acts greedily from the outcome for the actions left:
    nearest neighbour, or the reactive policy of a model trained on earlier labels (``rollout_model``).
