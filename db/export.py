@@ -28,6 +28,7 @@ this module only turns database rows into ``core.learning.labels`` objects.
 from __future__ import annotations
 
 import datetime as dt
+import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -67,7 +68,8 @@ def _candidate(c: Candidate) -> CandidateRecord:
     return CandidateRecord(segment=c.segment_name, rank=c.rank, registration_cost=c.registration_cost,
                            sim_status=c.sim_status.value, knot_type=c.knot_type or "",
                            n_crossings=-1 if c.n_crossings is None else c.n_crossings,
-                           failure_cause=c.failure_cause or "")
+                           failure_cause=c.failure_cause or "",
+                           pull_verdict="" if c.pull_verdict is None else json.dumps(c.pull_verdict, sort_keys=True))
 
 
 def _labelled_steps(session: Session, *, task: str | None, include_incomplete: bool) -> list[Step]:

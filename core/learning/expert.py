@@ -45,7 +45,7 @@ from core.benchmark.mdp import Outcome, Transition, observe
 from core.benchmark.policies import DecisionContext, NearestNeighbour, OutcomeCache, Policy, Reactive
 from core.demos.library import DemoLibrary
 from core.learning.features import FeatureExtractor
-from core.learning.labels import CandidateRecord, FailureRecord, LabelledRun, LabelledStep
+from core.learning.labels import CandidateRecord, FailureRecord, LabelledRun, LabelledStep, pull_verdict_json
 from core.learning.oracle import OracleResult
 from core.learning.qmodel import QModel
 from core.sim.state import RopeState
@@ -171,7 +171,8 @@ class Expert:
                                               labeler="expert"))
                 break
             records = tuple(CandidateRecord(self.library.names[j.action], j.rank, j.cost, "done", j.outcome.knot,
-                                            j.outcome.n_crossings, j.outcome.failure or "") for j in judged)
+                                            j.outcome.n_crossings, j.outcome.failure or "",
+                                            pull_verdict_json(j.outcome.pulled)) for j in judged)
             reached = best.tier == 3
             steps.append(LabelledStep(state.to_array(), cloud, self.library.names[best.action], reached,
                                       candidates=records, labeler="expert"))

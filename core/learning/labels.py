@@ -14,7 +14,9 @@ The file layout is the app's export layout (``FORMAT_VERSION`` 1), so files writ
         pred        str     group name of the previous step, "" for the first   [original]
         rope_state  (l, 13) the simulator state the cloud was observed from
         candidates/ segment (str), rank, registration_cost, sim_status (str), knot_type (str,
-                    "" = unknown), n_crossings (-1 = unknown), failure_cause (str)
+                    "" = unknown), n_crossings (-1 = unknown), failure_cause (str), pull_verdict
+                    (str: JSON of core.sim.pull.PullVerdict.to_dict(), "" = not pulled; absent in
+                    files written before the pull test: read as "")
         attrs: execution_id, step, task, seed (-1 = none), labeler, committed_at, source,
                execution_status, library
     /f{k}                  failure states, k = 0, 1, ... in the order given to the writer
@@ -31,6 +33,7 @@ rope parameters); ``LabelledStep.rope_state(link_length=...)`` rebuilds the ``Ro
 from __future__ import annotations
 
 import datetime as dt
+import json
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -41,6 +44,7 @@ import h5py
 import numpy as np
 
 from core.demos.library import HDF5_LIBVER
+from core.sim.pull import PullVerdict
 from core.sim.state import STATE_COLUMNS, RopeState
 
 FORMAT = "knotlab-labels"
@@ -64,6 +68,11 @@ def _check_state(state: np.ndarray, what: str) -> np.ndarray:
     return arr
 
 
+def pull_verdict_json(verdict: PullVerdict | None) -> str:
+    """A candidate's ``pull_verdict``: its outcome's ``pulled`` as JSON, "" when it was not pulled."""
+    return "" if verdict is None else json.dumps(verdict.to_dict(), sort_keys=True)
+
+
 @dataclass(frozen=True)
 class CandidateRecord:
     """One candidate the labeler was shown (or the oracle simulated) at a state."""
@@ -75,6 +84,7 @@ class CandidateRecord:
     knot_type: str = ""  # "" = unknown
     n_crossings: int = -1  # -1 = unknown
     failure_cause: str = ""
+    pull_verdict: str = ""  # pull_verdict_json of the outcome's pull test; "" = not pulled (or unknown)
 
 
 @dataclass(frozen=True, eq=False)
@@ -192,6 +202,7 @@ def _write_candidates(group: h5py.Group, candidates: Sequence[CandidateRecord]) 
     sub.create_dataset("knot_type", data=np.array([c.knot_type for c in candidates], dtype=object), dtype=_STR)
     sub.create_dataset("n_crossings", data=np.array([c.n_crossings for c in candidates], dtype=np.int64))
     sub.create_dataset("failure_cause", data=np.array([c.failure_cause for c in candidates], dtype=object), dtype=_STR)
+    sub.create_dataset("pull_verdict", data=np.array([c.pull_verdict for c in candidates], dtype=object), dtype=_STR)
 
 
 def write_labels(label_set: LabelSet, path: str | os.PathLike[str], *,
@@ -265,11 +276,13 @@ def _read_candidates(group: h5py.Group) -> tuple[CandidateRecord, ...]:
         return ()
     c = group["candidates"]
     segments = list(c["segment"].asstr()[()])
+    verdicts = list(c["pull_verdict"].asstr()[()]) if "pull_verdict" in c else [""] * len(segments)
     return tuple(
         CandidateRecord(segment=str(segments[i]), rank=int(c["rank"][i]),
                         registration_cost=float(c["registration_cost"][i]),
                         sim_status=str(c["sim_status"].asstr()[i]), knot_type=str(c["knot_type"].asstr()[i]),
-                        n_crossings=int(c["n_crossings"][i]), failure_cause=str(c["failure_cause"].asstr()[i]))
+                        n_crossings=int(c["n_crossings"][i]), failure_cause=str(c["failure_cause"].asstr()[i]),
+                        pull_verdict=str(verdicts[i]))
         for i in range(len(segments))
     )
 
@@ -348,5 +361,6 @@ def _with_execution(f: FailureRecord, execution_id: int) -> FailureRecord:
 
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "CandidateRecord", "FailureRecord", "LabelSet", "LabelSource",
-           "LabelledRun", "LabelledStep", "merge_label_sets", "read_label_attrs", "read_labels", "step_group_name",
+           "LabelledRun", "LabelledStep", "merge_label_sets", "pull_verdict_json", "read_label_attrs", "read_labels",
+           "step_group_name",
            "write_labels"]

@@ -47,7 +47,7 @@ from core.benchmark.mdp import Outcome, Transition, observe
 from core.benchmark.policies import OutcomeCache
 from core.demos.library import DemoLibrary, read_library
 from core.learning.features import FeatureExtractor
-from core.learning.labels import CandidateRecord, FailureRecord, LabelledRun, LabelledStep
+from core.learning.labels import CandidateRecord, FailureRecord, LabelledRun, LabelledStep, pull_verdict_json
 from core.learning.qmodel import QModel
 from core.sim.state import RopeState
 
@@ -181,7 +181,7 @@ class Oracle:
             if all(r.segment != name for r in records):  # once per state, also over broadening passes
                 rank = int(np.sum(cost_a < cost_a[a]))
                 records.append(CandidateRecord(name, rank, float(cost_a[a]), "done", out.knot, out.n_crossings,
-                                               out.failure or ""))
+                                               out.failure or "", pull_verdict_json(out.pulled)))
             if out.reached(self.config.goal):
                 return [(a, out)]
             if out.failure is not None or remaining <= 1:

@@ -11,6 +11,7 @@ completed execution may trigger automatic retraining (``server.jobs.retrain``).
 
 from __future__ import annotations
 
+import json
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -164,7 +165,8 @@ def _write_execution(session: Session, item: _Labelled, *, task: str, goal: str,
                 rank=record.rank, segment_name=record.segment, registration_cost=record.registration_cost,
                 sim_status=CandidateStatus(record.sim_status), knot_type=record.knot_type or None,
                 n_crossings=None if record.n_crossings < 0 else record.n_crossings,
-                failure_cause=record.failure_cause or None))
+                failure_cause=record.failure_cause or None,
+                pull_verdict=json.loads(record.pull_verdict) if record.pull_verdict else None))
         steps.append(step)
     for i, step in enumerate(steps):
         outcome = steps[i + 1].state if i + 1 < len(steps) else item.final_l13

@@ -21,6 +21,10 @@ from db.models import (
 )
 
 SEGMENTS = [f"demo{k}-seg{j:02d}" for k in range(3) for j in range(3)]
+# what core.sim.pull.PullVerdict.to_dict() stores for a knot that held (rank-0 candidates carry it)
+PULL_VERDICT = {"goal": "overhand", "knot_over": "overhand", "knot_under": "overhand", "pulled_distance": 0.2,
+                "distance": 0.2, "slipped": False, "flips": 0, "max_penetration": 0.001, "failure": None,
+                "n_crossings": 3, "left_table": False, "wall_seconds": 1.4, "passed": True, "reason": None}
 
 
 @dataclass
@@ -77,6 +81,7 @@ def add_execution(
                     knot_type="trefoil" if rank == 0 and index == n_steps - 1 else None,
                     n_crossings=3 if rank < 2 else None,
                     failure_cause="misgrasp" if rank == 1 else None,
+                    pull_verdict=PULL_VERDICT if rank == 0 else None,
                 )
             )
         if index < committed:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import h5py
@@ -11,7 +12,7 @@ from sqlalchemy.orm import Session, selectinload, sessionmaker
 
 from db.export import FORMAT_VERSION, export_labels
 from db.models import Execution, FailureState, Step
-from tests.db.sample_data import populate
+from tests.db.sample_data import PULL_VERDICT, populate
 
 
 def test_export_all_tasks(session_factory: sessionmaker[Session], tmp_path: Path) -> None:
@@ -63,6 +64,8 @@ def test_export_all_tasks(session_factory: sessionmaker[Session], tmp_path: Path
                 )
                 assert list(candidates["n_crossings"][()]) == [3, 3, -1, -1]
                 assert list(candidates["failure_cause"].asstr()[()]) == ["", "misgrasp", "", ""]
+                verdicts = list(candidates["pull_verdict"].asstr()[()])
+                assert json.loads(verdicts[0]) == PULL_VERDICT and verdicts[1:] == ["", "", ""]
         assert h5[f"{e1}-02"]["knot"][()] == 1 and h5[f"{e1}-01"]["knot"][()] == 0
         assert h5[f"{e2}-01"]["knot"][()] == 0
         for k, failure in enumerate(failures):

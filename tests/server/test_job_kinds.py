@@ -177,6 +177,8 @@ def test_auto_label_then_train_then_evaluate(make_client: ClientFactory, tiny_li
             assert np.array_equal(chosen.outcome_state, after.state)
             assert step.cloud_xyz.shape[1] == 3 and step.committed_at is not None
         assert committed[-1].candidates[0].knot_type == "overhand"
+        tied = {c.segment_name: c for c in committed[-1].candidates}[committed[-1].action]
+        assert tied.pull_verdict is not None and tied.pull_verdict["passed"] is True  # the pull test's, stored
         assert session.scalar(select(func.count()).select_from(FailureState)) == result["failure_states"]
 
     t1 = time.monotonic()
@@ -236,7 +238,10 @@ def test_auto_label_with_the_expert_keeps_its_verdicts(make_client: ClientFactor
         execution = session.get_one(Execution, done["result"]["execution_ids"][0])
         committed = [s for s in execution.steps if s.action is not None]
         assert [s.action for s in committed] == [SEGMENTS[1], SEGMENTS[2]]
-        assert all(len(s.candidates) == 2 and all(c.knot_type for c in s.candidates) for s in committed)
+        # every candidate judged up to the first that ties (the label), each with its verdict
+        assert all(1 <= len(s.candidates) <= 2 and all(c.knot_type for c in s.candidates) for s in committed)
+        tied = committed[-1].candidates[-1]
+        assert tied.segment_name == committed[-1].action and tied.pull_verdict["passed"] is True
 
 
 @pytest.mark.slow  # ~40 s, mostly the library and spawned processes starting

@@ -17,10 +17,14 @@ from core.learning.labels import (
     write_labels,
 )
 
+VERDICT = '{"goal": "overhand", "passed": true}'
+
 
 def _step(rng: np.random.Generator, action: str, knot: bool) -> LabelledStep:
     return LabelledStep(rng.normal(size=(5, 13)), rng.normal(size=(7, 3)), action, knot,
-                        candidates=(CandidateRecord(action, 0, 0.5, "done", "unknot", 1, ""),), labeler="oracle")
+                        candidates=(CandidateRecord(action, 0, 0.5, "done", "unknot", 1, ""),
+                                    CandidateRecord("demo9-seg02", 1, 0.7, "done", "overhand", 3, "", VERDICT)),
+                        labeler="oracle")
 
 
 def test_round_trip(tmp_path: Path) -> None:
@@ -46,3 +50,13 @@ def test_round_trip(tmp_path: Path) -> None:
     assert len(back.runs[0].failure_states) == 1 and len(back.failures) == 1
     np.testing.assert_array_equal(back.failures[0].cloud_n3, loose.cloud_n3)
     assert back.subset([1]).n_steps == 1
+    assert back.runs[0].steps[0].candidates[1].pull_verdict == VERDICT
+
+
+def test_files_written_before_the_pull_test_read_with_no_verdict(tmp_path: Path) -> None:
+    rng = np.random.default_rng(1)
+    run = LabelledRun(0, "overhand", 1, (_step(rng, "demo0-seg00", True),))
+    path = write_labels(LabelSet((run,), (), "overhand"), tmp_path / "labels.h5")
+    with h5py.File(path, "a") as h5:
+        del h5["0-00"]["candidates"]["pull_verdict"]
+    assert [c.pull_verdict for c in read_labels(path).runs[0].steps[0].candidates] == ["", ""]
