@@ -1,5 +1,6 @@
 """PyBullet rope world (``core.sim.world``, the only module importing pybullet) and its pure-numpy
-parts: parameters, state, geometry, point clouds, gripper motions, execution results; the pull test
+parts: parameters, state, geometry, point clouds, gripper motions, grasping (``grasp``), what an
+execution records (``recorder``) and its results (``result``); the pull test
 of a knot (``core.sim.pull``) and the strand pass-through check (``core.sim.passthrough``).
 
 Import ``RopeWorld`` from ``core.sim.world``; everything else here is importable without pybullet.

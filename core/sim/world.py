@@ -26,7 +26,6 @@ Design (see core/sim/params.py for the measured reasons):
 from __future__ import annotations
 
 import contextlib
-import math
 import time
 from collections.abc import Callable, Collection
 from dataclasses import dataclass
@@ -38,14 +37,13 @@ import pybullet as p
 from core.demos.trajectory import GRIPPER_OPEN, GRIPPER_THRESHOLD, GRIPPERS, BimanualTrajectory
 from core.sim.cloud import DEFAULT_CLOUD, CloudParams, observe_rope
 from core.sim.geometry import (
-    capsule_ends,
     matrix_to_quat,
-    min_segment_pair_distance,
     nodes_from_poses,
     quat_multiply,
     quat_to_matrix,
     slerp,
 )
+from core.sim.grasp import capsules_in_grasp_region
 from core.sim.params import (
     DEFAULT_GRIPPER,
     DEFAULT_SIM,
@@ -56,10 +54,9 @@ from core.sim.params import (
     SimParams,
     TableParams,
 )
-from core.sim.result import Diagnostics, ExecutionResult, GraspEvent, SlipEvent
+from core.sim.recorder import ExecutionRecorder, nodes_on_table
+from core.sim.result import ExecutionResult, GraspEvent, SlipEvent
 from core.sim.state import RopeState, state_from_nodes, straight_nodes
-
-_EXPLODED_RADIUS = 10.0
 
 # Called after every physics step of ``RopeWorld.execute`` with (step, capsule positions (L, 3), xyzw
 # quaternions (L, 4)): for checks at physics-step resolution (e.g. that no strand passes through).
@@ -195,7 +192,7 @@ class RopeWorld:
     def on_table(self) -> bool:
         """All nodes above the table's rectangle and not fallen below its top."""
         nodes = self.nodes()
-        return _nodes_on_table(nodes, self.table, self.rope.radius)
+        return nodes_on_table(nodes, self.table, self.rope.radius)
 
     # ----------------------------------------------------------------------------------------------
     # stepping
@@ -292,7 +289,7 @@ class RopeWorld:
         holds: list[list[_Hold]] = [[], []]
         grasps: list[GraspEvent] = []
         slips: list[SlipEvent] = []
-        rec = _Recorder(self.rope, self.table)
+        rec = ExecutionRecorder(self.rope, self.table)
 
         pos, quat = self._read_poses()
         rec.frame(0, pos, quat, hmat_gt44[:, 0], opening_gt[:, 0], record=True)
@@ -516,93 +513,3 @@ def _bend_rest(quat_l4: np.ndarray) -> np.ndarray:
     q = np.asarray(quat_l4, float)
     inv_child = q[1:] * np.array([-1.0, -1.0, -1.0, 1.0])
     return quat_multiply(inv_child, q[:-1])
-
-
-def capsules_in_grasp_region(pos_l3: np.ndarray, quat_l4: np.ndarray, link_length: float, hmat_44: np.ndarray,
-                             gap: float, params: GripperParams) -> list[int]:
-    """Capsules whose centre or one of whose end points lies between the fingers (pure numpy)."""
-    axis_l3 = quat_to_matrix(quat_l4)[:, :, 2]
-    pts = np.stack([pos_l3, pos_l3 - 0.5 * link_length * axis_l3, pos_l3 + 0.5 * link_length * axis_l3], axis=1)
-    inv = np.linalg.inv(np.asarray(hmat_44, float))
-    local = pts @ inv[:3, :3].T + inv[:3, 3]
-    half_gap = 0.5 * max(gap, params.min_gap)
-    inside = (
-        (np.abs(local[..., 0]) <= params.finger_half_width)
-        & (np.abs(local[..., 1]) <= half_gap)
-        & (local[..., 2] >= -params.finger_length)
-        & (local[..., 2] <= params.tip_margin)
-    )
-    return [int(i) for i in np.flatnonzero(np.any(inside, axis=1))]
-
-
-def _nodes_on_table(nodes_n3: np.ndarray, table: TableParams, radius: float) -> bool:
-    inside = (np.abs(nodes_n3[:, 0]) <= 0.5 * table.size_x) & (np.abs(nodes_n3[:, 1]) <= 0.5 * table.size_y)
-    above = nodes_n3[:, 2] >= table.top - 2.0 * radius
-    return bool(np.all(inside & above))
-
-
-class _Recorder:
-    """Collects recorded frames and running diagnostics during an execution."""
-
-    def __init__(self, rope: RopeParams, table: TableParams) -> None:
-        self.rope = rope
-        self.table = table
-        self.frames: list[int] = []
-        self.nodes: list[np.ndarray] = []
-        self.hmats: list[np.ndarray] = []
-        self.openings: list[np.ndarray] = []
-        self.max_gap = 0.0
-        self.min_dist = math.inf
-        self.min_pair = (-1, -1)
-        self.min_frame = -1
-        self.last_distance = math.inf
-        self.contact_mode_frames = 0
-        self.max_table_pen = 0.0
-        self.fell = False
-        self.exploded = False
-        # axis distances beyond this are not measured (capsules that far apart cannot touch)
-        self.distance_cap = 4.0 * rope.radius
-        self.last_pos = np.zeros((0, 3))
-        self.last_quat = np.zeros((0, 4))
-
-    def frame(self, t: int, pos_l3: np.ndarray, quat_l4: np.ndarray, hmat_g44: np.ndarray, opening_g: np.ndarray,
-              *, record: bool) -> bool:
-        if not np.isfinite(pos_l3).all() or np.abs(pos_l3).max() > _EXPLODED_RADIUS:
-            self.exploded = True
-            return False
-        self.last_pos, self.last_quat = pos_l3, quat_l4
-        ll = self.rope.link_length
-        start_l3, end_l3 = capsule_ends(pos_l3, quat_l4, ll)
-        if len(start_l3) > 1:
-            gap_l3 = end_l3[:-1] - start_l3[1:]
-            self.max_gap = max(self.max_gap, float(np.sqrt((gap_l3 * gap_l3).sum(axis=1).max())))
-        d, pair = min_segment_pair_distance(start_l3, end_l3, cap=self.distance_cap, link_length=ll)
-        self.last_distance = d
-        if d < self.min_dist:
-            self.min_dist, self.min_pair, self.min_frame = d, pair, t
-        zmin = min(float(start_l3[:, 2].min()), float(end_l3[:, 2].min()))
-        self.max_table_pen = max(self.max_table_pen, self.table.top + self.rope.radius - zmin)
-        if zmin < self.table.top - 2.0 * self.rope.radius:
-            self.fell = True
-        if record:
-            nodes = np.concatenate([start_l3[:1], 0.5 * (end_l3[:-1] + start_l3[1:]), end_l3[-1:]], axis=0)
-            self.frames.append(t)
-            self.nodes.append(nodes)
-            self.hmats.append(np.array(hmat_g44))
-            self.openings.append(np.array(opening_g))
-        return True
-
-    def diagnostics(self, final_nodes: np.ndarray) -> Diagnostics:
-        outside = not bool(np.all((np.abs(final_nodes[:, 0]) <= 0.5 * self.table.size_x)
-                                  & (np.abs(final_nodes[:, 1]) <= 0.5 * self.table.size_y)))
-        return Diagnostics(
-            max_joint_gap=self.max_gap,
-            max_penetration=max(0.0, 2.0 * self.rope.radius - self.min_dist),
-            min_capsule_distance=self.min_dist,
-            closest_pair=self.min_pair,
-            closest_frame=self.min_frame,
-            contact_mode_frames=self.contact_mode_frames,
-            max_table_penetration=max(0.0, self.max_table_pen),
-            left_table=self.fell or outside,
-            exploded=self.exploded,
-        )

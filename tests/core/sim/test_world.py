@@ -178,8 +178,8 @@ def test_from_nodes_builds_along_a_curve_and_keeps_its_shape() -> None:
 
 
 def test_grasp_region_is_the_box_between_the_fingers() -> None:
+    from core.sim.grasp import capsules_in_grasp_region
     from core.sim.params import DEFAULT_GRIPPER
-    from core.sim.world import capsules_in_grasp_region
 
     # capsules along world x at z = 0.005; a top-down gripper at x = 0 closing along y
     xs = np.arange(-0.1, 0.1001, 0.02)
