@@ -13,7 +13,8 @@ an execution:
 2. Judge the intermediate outcomes by looking further ahead: for the ``n_rollouts`` cheapest of them
    (when actions remain) the *rollout policy* acts greedily from the outcome for the actions left:
    nearest neighbour, or the reactive policy of a model trained on earlier labels (``rollout_model``).
-   A rollout that ties the goal in j actions makes the candidate worth j + 1 actions to the knot.
+   A rollout that ties the goal in j actions makes the candidate worth j + 1 actions to the knot
+   (a costlier candidate's rollout stops where it could no longer need fewer actions).
 3. The best candidate: ties now > ties after a rollout (fewer actions first) > intermediate without a
    found knot > failure; ties go to the lower registration cost. The expert commits it and moves on.
 
@@ -110,11 +111,11 @@ class Expert:
     def _simulate(self, state: RopeState, cloud_n3: np.ndarray, a: int) -> Outcome:
         return self.cache.get(state, cloud_n3, a)
 
-    def rollout(self, outcome: Outcome, remaining: int) -> int | None:
-        """Actions the rollout policy needs from ``outcome``'s rope to tie the goal within ``remaining``
-        actions, or None."""
+    def rollout(self, outcome: Outcome, remaining: int, *, within: int | None = None) -> int | None:
+        """Actions the rollout policy needs from ``outcome``'s rope to tie the goal with ``remaining``
+        actions left (trying only the first ``within`` of them), or None."""
         state, cloud = outcome.next_state, outcome.next_cloud_n3
-        for j in range(remaining):
+        for j in range(remaining if within is None else min(within, remaining)):
             decision = self.rollout_policy.choose(state, cloud, context=DecisionContext(
                 goal=self.config.goal, step=self.config.max_actions - remaining + j, remaining=remaining - j))
             out = decision.outcome or self._simulate(state, cloud, decision.action)
@@ -134,6 +135,7 @@ class Expert:
         order = np.lexsort((np.arange(len(cost_a)), cost_a))[: self.params.n_candidates]
         judged: list[Judged] = []
         rollouts = 0
+        best_later = math.inf  # fewest actions to the knot found by a rollout so far
         for rank, a in enumerate(int(a) for a in order):
             out = self._simulate(state, cloud_n3, a)
             tier: Tier
@@ -145,9 +147,13 @@ class Expert:
                 tier, to_goal = 1, math.inf
                 if remaining > 1 and rollouts < self.params.n_rollouts:
                     rollouts += 1
-                    more = self.rollout(out, remaining - 1)
+                    # A costlier candidate beats the best rollout so far only with fewer actions: its
+                    # rollout is cut there (or skipped), which changes no label, only the simulations.
+                    within = None if best_later == math.inf else int(best_later) - 2
+                    more = self.rollout(out, remaining - 1, within=within) if within != 0 else None
                     if more is not None:
                         tier, to_goal = 2, 1.0 + more
+                        best_later = min(best_later, to_goal)
             judged.append(Judged(a, rank, float(cost_a[a]), out, tier, to_goal))
             if tier == 3:
                 break

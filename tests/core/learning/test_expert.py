@@ -58,3 +58,40 @@ def test_verdict_order_prefers_knots_then_fewer_actions_then_lower_cost() -> Non
 def test_expert_params_are_checked() -> None:
     with pytest.raises(ValueError):
         ExpertParams(n_candidates=0)
+
+
+def test_cut_rollouts_and_the_stop_at_a_tie_choose_what_judging_everything_would(
+        tiny_library: DemoLibrary) -> None:  # noqa: F811
+    """The expert's shortcuts change no label: from each state of an execution, every one of the
+    cheapest candidates simulated and the cheapest intermediates rolled out in full picks the same best."""
+    from core.benchmark.mdp import observe
+
+    config = EpisodeConfig.for_task("overhand")
+    params = ExpertParams(n_candidates=4, n_rollouts=3)
+    expert = Expert(tiny_library, config=config, params=params)
+    try:
+        state = start_of(tiny_library, 0)
+        remaining = config.max_actions
+        while remaining > 0:
+            cloud = observe(state, config.mdp)
+            best = max(expert.judge(state, cloud, remaining=remaining), key=lambda j: j.key)
+            cost_a = expert.extractor.costs(cloud)
+            order = sorted(range(len(cost_a)), key=lambda a: (cost_a[a], a))[: params.n_candidates]
+            full, rolled = [], 0
+            for rank, a in enumerate(order):
+                out = expert._simulate(state, cloud, a)
+                tier, to_goal = ((3, 1.0) if out.reached(config.goal) else (0, math.inf) if out.failure
+                                 else (1, math.inf))
+                if tier == 1 and remaining > 1 and rolled < params.n_rollouts:
+                    rolled += 1
+                    more = expert.rollout(out, remaining - 1)
+                    tier, to_goal = (2, 1.0 + more) if more is not None else (1, math.inf)
+                full.append(Judged(a, rank, float(cost_a[a]), out, tier, to_goal))  # type: ignore[arg-type]
+            reference = max(full, key=lambda j: j.key)
+            assert (best.action, best.tier, best.actions_to_goal) == (reference.action, reference.tier,
+                                                                      reference.actions_to_goal)
+            if best.tier in (0, 3):
+                break
+            state, remaining = best.outcome.next_state, remaining - 1
+    finally:
+        expert.close()
