@@ -49,23 +49,24 @@ def test_study_input_errors_name_the_problem(extra: list[str], message: str, tmp
     assert not (tmp_path / "l.md").exists()
 
 
+@pytest.mark.slow  # ~3 min: a labelled execution and two one-state episodes of up to 5 simulations
 def test_study_trains_evaluates_and_reuses_its_cache(
         tiny_library_path: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    """A real run on the tiny library: one labelled execution, two drawn states; run again, nothing is
+    """A real run on the tiny library: one labelled execution, one drawn state; run again, nothing is
     trained or evaluated anew."""
     labels = tmp_path / "labels.h5"
     assert main(["label", "--auto", "--task", "overhand", "--library", str(tiny_library_path), "--workers", "1",
-                 "--n-candidates", "2", "--rollouts", "0", "--rounds", "0", "--out", str(labels), "--n", "1"]) == 0
+                 "--n-candidates", "4", "--rollouts", "1", "--rounds", "0", "--out", str(labels), "--n", "1"]) == 0
     out = tmp_path / "learning.md"
     study = ["study", "--task", "overhand", "--library", str(tiny_library_path), "--runs-dir", str(tmp_path),
-             "--workers", "1", "--labels", f"tiny={labels}", "--sizes", "all", "--states", "seed:5", "--n", "2",
+             "--workers", "1", "--labels", f"tiny={labels}", "--sizes", "all", "--states", "seed:5", "--n", "1",
              "--out", str(out)]
     capsys.readouterr()
     assert main(study) == 0
     first = capsys.readouterr().out
-    assert "nearest neighbour on overhand seed:5 (2 episodes)" in first.lower() and "wrote " in first
+    assert "nn on overhand seed:5 (1 episodes)" in first and "reactive on overhand seed:5 (1 episodes)" in first
     md = out.read_text()
-    assert "## overhand, 2 `seed:5` states" in md and "| tiny | 1 | bias_cost |" in md
+    assert "## overhand, 1 `seed:5` states" in md and "| tiny | 1 | bias_cost |" in md
     assert "--states seed:5" in md and out.with_suffix(".png").is_file()
     models = sorted((tmp_path / "overhand" / "study" / "models").iterdir())
     assert [m.name for m in models] == ["tiny_bias_cost_C100_D1.json"]

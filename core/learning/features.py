@@ -8,6 +8,10 @@ Features, concatenated in this order (``FeatureExtractor.feature_names`` names e
 - ``bias[a]`` (A): one-hot of the action.
 - ``cost`` (1) + ``cost[a]`` (A): the cheap TPS-RPM registration cost r(s, a) (dimensionless,
   unit-box coordinates, ``core.registration.registrar``) as a shared column and in the action's own column.
+- ``component[c]`` (4, feature set ``bias_cost_components``): the four terms of that cost
+  (``core.registration.registrar.COMPONENT_NAMES``: forward and backward fit, the two bending energies)
+  as shared columns, so that a model can weigh a bad fit against a strong bend (a task-independent
+  extension of the paper's features; issue 22).
 - ``ee`` (1, feature sets ``*_ee``): over both grippers, the largest distance (metres) from the
   warped *first* closing position of the demo trajectory to the nearest point of the state's cloud;
   a gripper that never closes contributes 0. First closing, as docs/design.md §6/§7 and the paper ("at the
@@ -38,15 +42,16 @@ from scipy.spatial import cKDTree
 
 from core.demos.library import DemoLibrary
 from core.demos.trajectory import GRIPPERS
-from core.registration.registrar import CHEAP, BatchRegistrar, Registration, RegistrationParams
+from core.registration.registrar import CHEAP, COMPONENT_NAMES, BatchRegistrar, Registration, RegistrationParams
 from core.registration.transfer import closing_positions
 
-FeatureSetName = Literal["bias_cost", "bias_cost_ee", "bias_cost_landmarks", "all"]
-FEATURE_SETS: dict[str, tuple[bool, bool]] = {  # name -> (ee, landmarks)
-    "bias_cost": (False, False),
-    "bias_cost_ee": (True, False),
-    "bias_cost_landmarks": (False, True),
-    "all": (True, True),
+FeatureSetName = Literal["bias_cost", "bias_cost_components", "bias_cost_ee", "bias_cost_landmarks", "all"]
+FEATURE_SETS: dict[str, tuple[bool, bool, bool]] = {  # name -> (components, ee, landmarks)
+    "bias_cost": (False, False, False),
+    "bias_cost_components": (True, False, False),
+    "bias_cost_ee": (False, True, False),
+    "bias_cost_landmarks": (False, False, True),
+    "all": (False, True, True),
 }
 
 
@@ -181,7 +186,7 @@ class FeatureExtractor:
     ) -> None:
         self.library = library
         self.feature_set = check_feature_set(feature_set)
-        self.use_ee, self.use_landmarks = FEATURE_SETS[self.feature_set]
+        self.use_components, self.use_ee, self.use_landmarks = FEATURE_SETS[self.feature_set]
         if self.use_landmarks and landmarks is None:
             raise ValueError(f"feature set {feature_set!r} needs landmarks (see sample_landmarks)")
         self.landmarks = landmarks if self.use_landmarks else None
@@ -216,6 +221,8 @@ class FeatureExtractor:
         names = [f"bias[{n}]" for n in self.library.names]
         names.append("cost")
         names.extend(f"cost[{n}]" for n in self.library.names)
+        if self.use_components:
+            names.extend(f"component[{c}]" for c in COMPONENT_NAMES)
         if self.use_ee:
             names.append("ee")
         if self.landmarks is not None:
@@ -289,6 +296,8 @@ class FeatureExtractor:
         an = self.analyze(cloud_n3)
         n_a = self.n_actions
         blocks = [np.eye(n_a), an.cost_a[:, None], np.diag(an.cost_a)]
+        if self.use_components:
+            blocks.append(an.components_a4)
         if self.use_ee:
             blocks.append(an.ee_a[:, None])
         if an.landmark_k is not None:

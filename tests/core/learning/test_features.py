@@ -8,11 +8,12 @@ import pytest
 from core.benchmark.mdp import MDPParams, observe
 from core.demos.library import DemoLibrary
 from core.learning.features import FeatureExtractor, sample_landmarks
+from core.registration.registrar import COMPONENT_NAMES
 from tests.core.tiny_library import shifted, start_of, tiny_library  # noqa: F401
 
 
-@pytest.mark.parametrize("feature_set, extra", [("bias_cost", 0), ("bias_cost_ee", 1), ("bias_cost_landmarks", 3),
-                                                ("all", 4)])
+@pytest.mark.parametrize("feature_set, extra", [("bias_cost", 0), ("bias_cost_components", 4), ("bias_cost_ee", 1),
+                                                ("bias_cost_landmarks", 3), ("all", 4)])
 def test_feature_shapes(tiny_library: DemoLibrary, feature_set: str, extra: int) -> None:  # noqa: F811
     lm = sample_landmarks(tiny_library.clouds, k=3, seed=0)
     ex = FeatureExtractor(tiny_library, feature_set, landmarks=lm)
@@ -29,6 +30,11 @@ def test_feature_shapes(tiny_library: DemoLibrary, feature_set: str, extra: int)
         land = phi[:, -3:]
         np.testing.assert_allclose(land.sum(axis=1), 1.0)
         assert np.all(land == land[0])  # identical across actions
+    if feature_set == "bias_cost_components":  # the cost's four terms, which add up to it
+        comp = phi[:, 2 * a + 1:]
+        assert ex.feature_names[2 * a + 1:] == tuple(f"component[{c}]" for c in COMPONENT_NAMES)
+        np.testing.assert_allclose(comp.sum(axis=1), ex.costs(cloud), rtol=1e-9)
+        assert np.all(comp >= 0) and np.ptp(comp, axis=0).min() > 0  # they differ between actions
     if feature_set in ("bias_cost_ee", "all"):
         ee = phi[:, 2 * a + 1]
         assert np.all(ee >= 0) and np.all(ee < 0.5)
