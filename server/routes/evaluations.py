@@ -11,7 +11,7 @@ from sqlalchemy.orm import selectinload
 from db.models import EvaluationRun
 from server.deps import SessionDep
 from server.errors import error_responses
-from server.schemas.common import LimitQuery, OffsetQuery, Page
+from server.schemas.common import IdPath, LimitQuery, OffsetQuery, Page, RowId
 from server.schemas.evaluations import EvaluationRunPublic, EvaluationRunSummary
 
 router = APIRouter(prefix="/evaluations", tags=["evaluations"])
@@ -27,7 +27,7 @@ def list_evaluations(
     session: SessionDep,
     task: Annotated[str | None, Query(description="Only this task.")] = None,
     policy: Annotated[str | None, Query(description="Only this policy.")] = None,
-    model_id: Annotated[int | None, Query(description="Only runs of this model.")] = None,
+    model_id: Annotated[RowId | None, Query(description="Only runs of this model.")] = None,
     limit: LimitQuery = 50,
     offset: OffsetQuery = 0,
 ) -> Page[EvaluationRunSummary]:
@@ -51,7 +51,7 @@ def list_evaluations(
     response_model=EvaluationRunPublic,
     responses=error_responses(404, 422),
 )
-def get_evaluation(run_id: int, session: SessionDep) -> EvaluationRunPublic:
+def get_evaluation(run_id: IdPath, session: SessionDep) -> EvaluationRunPublic:
     run = session.get(EvaluationRun, run_id, options=[selectinload(EvaluationRun.episodes)])
     if run is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"evaluation run {run_id} not found")

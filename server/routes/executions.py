@@ -24,7 +24,7 @@ from server.errors import error_responses
 from server.labeling import actions, views
 from server.labeling.context import LabelingContext
 from server.labeling.views import execution_summary
-from server.schemas.common import LimitQuery, OffsetQuery, Page
+from server.schemas.common import IdPath, LimitQuery, OffsetQuery, Page, StepPath
 from server.schemas.executions import ExecutionPublic, ExecutionSummary, StepSummary
 from server.schemas.labeling import (
     CommitRequest,
@@ -138,7 +138,7 @@ def create_execution(
     response_model=ExecutionPublic,
     responses=error_responses(404, 422),
 )
-def get_execution(execution_id: int, session: SessionDep) -> ExecutionPublic:
+def get_execution(execution_id: IdPath, session: SessionDep) -> ExecutionPublic:
     execution = session.get(
         Execution,
         execution_id,
@@ -186,7 +186,7 @@ def _view(session: Session, labeling: LabelingContext, execution_id: int) -> Cur
     response_model=CurrentStep,
     responses=error_responses(404, 409),
 )
-def get_current(execution_id: int, session: SessionDep, labeling: LabelingDep) -> CurrentStep:
+def get_current(execution_id: IdPath, session: SessionDep, labeling: LabelingDep) -> CurrentStep:
     return _view(session, labeling, execution_id)
 
 
@@ -200,7 +200,7 @@ def get_current(execution_id: int, session: SessionDep, labeling: LabelingDep) -
     responses=error_responses(400, 403, 404, 409, 422),
 )
 def simulate_candidates(
-    execution_id: int, step: int, session: SessionDep, labeler: LabelerDep, labeling: LabelingDep,
+    execution_id: IdPath, step: StepPath, session: SessionDep, labeler: LabelerDep, labeling: LabelingDep,
     body: SimulateRequest | None = None,
 ) -> SimulateResponse:
     return SimulateResponse(**actions.simulate(session, labeling, execution_id, step, body or SimulateRequest()))
@@ -212,7 +212,7 @@ def simulate_candidates(
     response_model=Replay,
     responses=error_responses(404, 409),
 )
-def get_replay(execution_id: int, step: int, segment: str, session: SessionDep) -> Replay:
+def get_replay(execution_id: IdPath, step: StepPath, segment: str, session: SessionDep) -> Replay:
     return Replay(**views.replay(session, execution_id, step, segment))
 
 
@@ -223,7 +223,7 @@ def get_replay(execution_id: int, step: int, segment: str, session: SessionDep) 
     responses=error_responses(400, 403, 404, 409, 422),
 )
 def commit_candidate(
-    execution_id: int, body: CommitRequest, session: SessionDep, labeler: LabelerDep, labeling: LabelingDep
+    execution_id: IdPath, body: CommitRequest, session: SessionDep, labeler: LabelerDep, labeling: LabelingDep
 ) -> CurrentStep:
     actions.commit(session, labeling, execution_id, body, labeler)
     return _view(session, labeling, execution_id)
@@ -236,7 +236,7 @@ def commit_candidate(
     responses=error_responses(400, 403, 404, 409, 422),
 )
 def mark_failure(
-    execution_id: int, body: StepRequest, session: SessionDep, labeler: LabelerDep, labeling: LabelingDep
+    execution_id: IdPath, body: StepRequest, session: SessionDep, labeler: LabelerDep, labeling: LabelingDep
 ) -> CurrentStep:
     actions.mark_failure(session, labeling, execution_id, body, labeler)
     return _view(session, labeling, execution_id)
@@ -249,7 +249,7 @@ def mark_failure(
     responses=error_responses(400, 403, 404, 409, 422),
 )
 def undo(
-    execution_id: int, session: SessionDep, labeler: LabelerDep, labeling: LabelingDep,
+    execution_id: IdPath, session: SessionDep, labeler: LabelerDep, labeling: LabelingDep,
     body: VersionedBody | None = None,
 ) -> CurrentStep:
     actions.undo(session, labeling, execution_id, body or VersionedBody(), labeler)
@@ -263,7 +263,7 @@ def undo(
     responses=error_responses(400, 403, 404, 409, 422),
 )
 def skip(
-    execution_id: int, session: SessionDep, labeler: LabelerDep, labeling: LabelingDep,
+    execution_id: IdPath, session: SessionDep, labeler: LabelerDep, labeling: LabelingDep,
     body: VersionedBody | None = None,
 ) -> CurrentStep:
     actions.skip(session, labeling, execution_id, body or VersionedBody(), labeler)
@@ -277,7 +277,7 @@ def skip(
     responses=error_responses(400, 403, 404, 409, 422),
 )
 def resample(
-    execution_id: int, session: SessionDep, labeler: LabelerDep, labeling: LabelingDep,
+    execution_id: IdPath, session: SessionDep, labeler: LabelerDep, labeling: LabelingDep,
     body: ResampleRequest | None = None,
 ) -> CurrentStep:
     actions.resample(session, labeling, execution_id, body or ResampleRequest(), labeler)
@@ -305,7 +305,7 @@ def _sse(event: str, data: dict[str, Any]) -> str:
     responses={200: {"content": {"text/event-stream": {}}}, **error_responses(404)},
 )
 async def stream_events(
-    execution_id: int,
+    execution_id: IdPath,
     request: Request,
     labeling: LabelingDep,
     stop_when_idle: Annotated[bool, Query(description="End the stream when no simulation is queued or running.")]

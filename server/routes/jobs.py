@@ -14,7 +14,7 @@ from server.deps import LabelerDep, SessionDep, WorkerDep
 from server.errors import error_responses, summarize_validation_errors
 from server.jobs.registry import UnknownJobKind, registered_job_kinds
 from server.jobs.service import JobStateError, enqueue_job, request_cancel, rerun_job
-from server.schemas.common import LimitQuery, OffsetQuery, Page
+from server.schemas.common import IdPath, LimitQuery, OffsetQuery, Page
 from server.schemas.jobs import JobCreate, JobKindPublic, JobPublic
 
 router = APIRouter(prefix="/jobs", tags=["jobs"])
@@ -86,7 +86,7 @@ def list_jobs(
 
 
 @router.get("/{job_id}", summary="One job", response_model=JobPublic, responses=error_responses(404, 422))
-def get_job(job_id: int, session: SessionDep) -> JobPublic:
+def get_job(job_id: IdPath, session: SessionDep) -> JobPublic:
     return JobPublic.from_row(_get_job(session, job_id))
 
 
@@ -98,7 +98,7 @@ def get_job(job_id: int, session: SessionDep) -> JobPublic:
     response_model=JobPublic,
     responses=error_responses(400, 403, 404, 409),
 )
-def cancel_job(job_id: int, session: SessionDep, labeler: LabelerDep, worker: WorkerDep) -> JobPublic:
+def cancel_job(job_id: IdPath, session: SessionDep, labeler: LabelerDep, worker: WorkerDep) -> JobPublic:
     job = _get_job(session, job_id)
     try:
         request_cancel(session, job)
@@ -118,7 +118,7 @@ def cancel_job(job_id: int, session: SessionDep, labeler: LabelerDep, worker: Wo
     response_model=JobPublic,
     responses=error_responses(400, 403, 404, 409, 422),
 )
-def rerun(job_id: int, session: SessionDep, labeler: LabelerDep, worker: WorkerDep) -> JobPublic:
+def rerun(job_id: IdPath, session: SessionDep, labeler: LabelerDep, worker: WorkerDep) -> JobPublic:
     job = _get_job(session, job_id)
     try:
         new_job = rerun_job(session, job, created_by=labeler)

@@ -11,7 +11,7 @@ from sqlalchemy.orm import joinedload
 from db.models import TrainedModel
 from server.deps import SessionDep
 from server.errors import error_responses
-from server.schemas.common import LimitQuery, OffsetQuery, Page
+from server.schemas.common import IdPath, LimitQuery, OffsetQuery, Page
 from server.schemas.models import TrainedModelPublic, TrainedModelSummary
 
 router = APIRouter(prefix="/models", tags=["models"])
@@ -45,7 +45,7 @@ def list_models(
     response_model=TrainedModelPublic,
     responses=error_responses(404, 422),
 )
-def get_model(model_id: int, session: SessionDep) -> TrainedModelPublic:
+def get_model(model_id: IdPath, session: SessionDep) -> TrainedModelPublic:
     model = session.get(TrainedModel, model_id, options=[joinedload(TrainedModel.library)])
     if model is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"model {model_id} not found")

@@ -10,6 +10,7 @@ from fastapi import APIRouter, HTTPException, Query, Request, status
 from db.models import Execution
 from server.deps import SessionDep, SettingsDep
 from server.errors import error_responses
+from server.schemas.common import RowId
 from server.schemas.viewer import BindRequest, ControlRequest, PlayRequest, ViewerInfo, ViewerResult
 from server.viewer.bridge import PATH_RE, view_path
 from server.viewer.proxy import proxy_path
@@ -30,7 +31,7 @@ def get_viewer(
     request: Request,
     settings: SettingsDep,
     session: SessionDep,
-    execution: Annotated[int | None, Query(description="The execution the page shows.")] = None,
+    execution: Annotated[RowId | None, Query(description="The execution the page shows.")] = None,
     view: Annotated[str | None, Query(description="A key naming this page's view (default: a new random one).",
                                       pattern=r"^[A-Za-z0-9_\-]{1,64}$")] = None,
 ) -> ViewerInfo:

@@ -6,6 +6,7 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field
 
 from db.models import Job, JobStatus
+from server.schemas.common import RowId
 
 
 class JobCreate(BaseModel):
@@ -13,7 +14,7 @@ class JobCreate(BaseModel):
 
     kind: str = Field(min_length=1, max_length=64, description="A registered job kind (GET /api/jobs/kinds).")
     params: dict[str, Any] = Field(default_factory=dict, description="Validated against the kind's schema.")
-    after_job_id: int | None = Field(None, description="Start only after this job succeeded.")
+    after_job_id: RowId | None = Field(None, description="Start only after this job succeeded.")
 
 
 class JobPublic(BaseModel):

@@ -13,6 +13,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from db.models import ExecutionStatus
+from server.schemas.common import RowId, StepIndex
 from server.schemas.executions import ExecutionSummary
 
 PublicSimStatus = Literal["pending", "queued", "running", "done", "error"]
@@ -62,13 +63,13 @@ class SimulateRequest(_Body):
 
 
 class CommitRequest(VersionedBody):
-    step: int = Field(ge=0, description="Index of the step the candidate belongs to (the current step).")
+    step: StepIndex = Field(description="Index of the step the candidate belongs to (the current step).")
     segment: str = Field(min_length=1, max_length=128)
-    candidate_id: int | None = Field(None, description="Optional: the candidate's id, checked to be of that step.")
+    candidate_id: RowId | None = Field(None, description="Optional: the candidate's id, checked to be of that step.")
 
 
 class StepRequest(VersionedBody):
-    step: int = Field(ge=0)
+    step: StepIndex
 
 
 class ResampleRequest(VersionedBody):

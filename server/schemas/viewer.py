@@ -4,6 +4,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from server.schemas.common import RowId, StepIndex
+
 
 class _Body(BaseModel):
     model_config = ConfigDict(extra="forbid")
@@ -25,7 +27,7 @@ class BindRequest(_Body):
 
     client_id: int | None = None
     view_key: str | None = Field(None, pattern=r"^[A-Za-z0-9_\-]{1,64}$")
-    execution_id: int
+    execution_id: RowId
 
     @model_validator(mode="after")
     def _one_target(self) -> BindRequest:
@@ -35,8 +37,8 @@ class BindRequest(_Body):
 
 
 class PlayRequest(_Body):
-    execution_id: int
-    step: int = Field(ge=0)
+    execution_id: RowId
+    step: StepIndex
     segment: str
     client_id: int | None = None
     view_key: str | None = None
@@ -47,7 +49,7 @@ class ControlRequest(_Body):
     frame: int | None = Field(None, ge=0)
     client_id: int | None = None
     view_key: str | None = None
-    execution_id: int | None = None
+    execution_id: RowId | None = None
 
 
 class ViewerResult(BaseModel):
