@@ -1,10 +1,12 @@
 """Uniform JSON errors. Every error response has a human-readable ``detail``; validation errors
-(422) keep FastAPI's per-field list under ``errors`` and summarise it in ``detail``. The labeling
-modules' errors (``server.labeling.errors``) are answered here with their HTTP status codes."""
+(422) keep FastAPI's per-field list under ``errors`` (a NaN or infinity sent is spelled as a string
+there) and summarise it in ``detail``. The labeling modules' errors (``server.labeling.errors``) are
+answered here with their HTTP status codes."""
 
 from __future__ import annotations
 
 import logging
+import math
 from typing import Any
 
 from fastapi import FastAPI, Request, status
@@ -55,8 +57,20 @@ def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
     }
 
 
+def _finite(value: Any) -> Any:
+    """``value`` (jsonable) with NaN and infinities spelled as in the JSON that sent them ("NaN",
+    "Infinity", "-Infinity"): strict JSON has no such numbers, and the response must still render."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return "NaN" if math.isnan(value) else ("Infinity" if value > 0 else "-Infinity")
+    if isinstance(value, dict):
+        return {key: _finite(item) for key, item in value.items()}
+    if isinstance(value, list):
+        return [_finite(item) for item in value]
+    return value
+
+
 async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
-    errors = jsonable_encoder(exc.errors(), custom_encoder={BaseException: str})
+    errors = _finite(jsonable_encoder(exc.errors(), custom_encoder={BaseException: str}))
     for error in errors:
         if error.get("type") == "json_invalid":
             reason = (error.get("ctx") or {}).get("error", "invalid JSON")
