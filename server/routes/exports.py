@@ -9,18 +9,31 @@ import tempfile
 from pathlib import Path
 from typing import Annotated
 
-from fastapi import APIRouter, HTTPException, Query, Request
+from fastapi import APIRouter, HTTPException, Query, Request, status
 from fastapi import Path as PathParam
 from fastapi.responses import FileResponse
+from sqlalchemy import select, union
+from sqlalchemy.orm import Session
 from starlette.background import BackgroundTask
 
 from db.export import export_labels
+from db.models import Execution, FailureState
 from server.deps import SessionDep
 from server.errors import error_responses
+from server.labeling.task_info import known_tasks
 
 router = APIRouter(prefix="/exports", tags=["exports"])
 
 HDF5_MEDIA_TYPE = "application/x-hdf5"
+
+
+def _check_task(session: Session, task: str) -> None:
+    """422 naming the known tasks unless ``task`` is one (a task of ``core.benchmark.tasks`` or of any
+    stored execution or failure state): a misspelt filter would download an empty file."""
+    stored = set(session.scalars(union(select(Execution.task), select(FailureState.task))))
+    known = sorted(set(known_tasks()) | stored)
+    if task not in known:
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, f"unknown task {task!r}; known: {known}")
 
 
 @router.get(
@@ -36,6 +49,8 @@ def export_labels_h5(
     task: Annotated[str | None, Query(max_length=64, description="Only this task (default: all).")] = None,
     complete_only: Annotated[bool, Query(description="Only executions that ended in the knot.")] = False,
 ) -> FileResponse:
+    if task is not None:
+        _check_task(session, task)
     handle, name = tempfile.mkstemp(prefix="knotlab-labels-", suffix=".h5")
     os.close(handle)
     path = Path(name)
