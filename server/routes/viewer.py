@@ -78,10 +78,17 @@ def bind(body: BindRequest, request: Request, session: SessionDep) -> ViewerResu
 
 
 @router.post("/play", summary="Animate a candidate's replay (real speed) in the viewers of an execution",
+             description="In the client `client_id`, the clients of `view_key`, or else every client showing "
+             "`execution_id`; 404 if there is none.",
              response_model=ViewerResult, responses=error_responses(404, 409, 422))
 def play(body: PlayRequest, request: Request) -> ViewerResult:
     n = _bridge(request).play(execution_id=body.execution_id, step=body.step, segment=body.segment,
                               client_id=body.client_id, view_key=body.view_key)
+    if not n:
+        client = "" if body.client_id is None else f" {body.client_id}"
+        view = "" if body.view_key is None else f" of view {body.view_key}"
+        where = " is connected" if client or view else f" shows execution {body.execution_id}"
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no viser client{client}{view}{where}")
     return ViewerResult(n_clients=n)
 
 
