@@ -10,6 +10,7 @@ from fastapi import APIRouter, HTTPException, Query, Request, status
 from db.models import Execution
 from server.deps import SessionDep, SettingsDep
 from server.errors import error_responses
+from server.schemas.common import RowId
 from server.schemas.viewer import BindRequest, ControlRequest, PlayRequest, ViewerInfo, ViewerResult
 from server.viewer.bridge import PATH_RE, view_path
 from server.viewer.proxy import proxy_path
@@ -30,7 +31,7 @@ def get_viewer(
     request: Request,
     settings: SettingsDep,
     session: SessionDep,
-    execution: Annotated[int | None, Query(description="The execution the page shows.")] = None,
+    execution: Annotated[RowId | None, Query(description="The execution the page shows.")] = None,
     view: Annotated[str | None, Query(description="A key naming this page's view (default: a new random one).",
                                       pattern=r"^[A-Za-z0-9_\-]{1,64}$")] = None,
 ) -> ViewerInfo:
@@ -77,10 +78,17 @@ def bind(body: BindRequest, request: Request, session: SessionDep) -> ViewerResu
 
 
 @router.post("/play", summary="Animate a candidate's replay (real speed) in the viewers of an execution",
+             description="In the client `client_id`, the clients of `view_key`, or else every client showing "
+             "`execution_id`; 404 if there is none.",
              response_model=ViewerResult, responses=error_responses(404, 409, 422))
 def play(body: PlayRequest, request: Request) -> ViewerResult:
     n = _bridge(request).play(execution_id=body.execution_id, step=body.step, segment=body.segment,
                               client_id=body.client_id, view_key=body.view_key)
+    if not n:
+        client = "" if body.client_id is None else f" {body.client_id}"
+        view = "" if body.view_key is None else f" of view {body.view_key}"
+        where = " is connected" if client or view else f" shows execution {body.execution_id}"
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no viser client{client}{view}{where}")
     return ViewerResult(n_clients=n)
 
 
