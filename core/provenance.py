@@ -37,11 +37,18 @@ def sha256_text(text: str) -> str:
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
+# core/ packages no evaluation or labelling imports: the scripted teacher only builds libraries, and a
+# library enters a result's key by its own bytes (cli.evaluate.evaluation_key).
+NOT_IN_RESULTS = ("teacher",)
+
+
 def code_digest() -> str:
-    """Hex SHA-256 over core/'s Python sources (paths and bytes): what a simulated result depends on.
-    Unlike the git revision it does not change with docs, tests, the app or the CLI."""
+    """Hex SHA-256 over core/'s Python sources (paths and bytes) but ``NOT_IN_RESULTS``: what a simulated
+    result depends on. Unlike the git revision it does not change with docs, tests, the app or the CLI."""
     digest = hashlib.sha256()
     for path in sorted(CORE.rglob("*.py")):
+        if path.relative_to(CORE).parts[0] in NOT_IN_RESULTS:
+            continue
         digest.update(path.relative_to(CORE).as_posix().encode())
         digest.update(b"\0")
         digest.update(path.read_bytes())
