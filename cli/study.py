@@ -30,13 +30,15 @@ from cli.train import train_model_file
 class StudyRow:
     labels_name: str
     labels_path: Path
+    labels_sha256: str
     size: int | None  # executions trained on; None = all
     subset_index: int
     feature_set: str
 
     def model_name(self, C: float, D: float, subset_seed: int) -> str:
+        """Named by the labels' content too: a label set that grew is trained afresh, not refused."""
         subset = "" if self.size is None else f"_n{self.size}_s{subset_seed}_{self.subset_index}"
-        return f"{self.labels_name}_" + common.model_file_name(self.feature_set, C, D, subset)
+        return f"{self.labels_name}-{self.labels_sha256[:10]}_" + common.model_file_name(self.feature_set, C, D, subset)
 
 
 def parse_label_sets(values: list[str] | None, task: str) -> dict[str, Path]:
@@ -77,9 +79,16 @@ def run_study(args: argparse.Namespace) -> int:
     tasks = [common.task_spec(t).name for t in (args.task or ["overhand", "figure_eight"])]
     if args.library and len(tasks) > 1:
         raise CliError("--library needs a single --task")
+    from core.learning.features import check_feature_set
+
     parse_sizes(args.sizes)  # every input checked before anything is computed
     for task in tasks:
         parse_label_sets(args.labels, task)
+    for fs in args.features.split(","):
+        try:
+            check_feature_set(fs)
+        except ValueError as error:
+            raise CliError(f"--features: {error}") from None
     sections = [study_task(argparse.Namespace(**{**vars(args), "task": task})) for task in tasks]
     command = "knotlab " + " ".join(shlex.quote(a) for a in getattr(args, "argv", []))
     out = Path(args.out)
@@ -134,7 +143,7 @@ def study_task(args: argparse.Namespace) -> TaskStudy:
             for i in range(1 if size is None else args.subsets):
                 subset = None if size is None else subsets(n_runs, size, n_subsets=i + 1, seed=args.subset_seed)[i]
                 for fs in args.features.split(","):
-                    row = StudyRow(name, path, size, i, fs)
+                    row = StudyRow(name, path, labels_sha256, size, i, fs)
                     model_path = study_dir / "models" / row.model_name(args.C, args.D, args.subset_seed)
                     if not trained_on(model_path, labels if subset is None else labels.subset(subset), labels_sha256):
                         train_model_file(task, library, path, fs, args.C, args.D, model_path, subset=subset,

@@ -9,6 +9,7 @@ import pytest
 from cli.main import main
 from cli.study import StudyRow, TaskStudy, plot_learning_curves, render_study
 from core.benchmark.evaluate import EpisodeResult, EvaluationResult
+from core.provenance import sha256_file
 
 
 def _result(policy: str, wins: list[bool]) -> dict:
@@ -21,8 +22,10 @@ def _result(policy: str, wins: list[bool]) -> dict:
 
 def test_study_table_pairs_every_row_with_nearest_neighbour(tmp_path: Path) -> None:
     nn = _result("nn", [True, False, False, False, True, False])
-    rows = [(StudyRow("oracle", Path("a.h5"), 40, 0, "bias_cost"), _result("reactive", [True] * 6), 40, "`cmd a`"),
-            (StudyRow("expert", Path("b.h5"), None, 0, "bias_cost"), _result("reactive", [False] * 6), 130, "`cmd b`")]
+    oracle = StudyRow("oracle", Path("a.h5"), "ab" * 32, 40, 0, "bias_cost")
+    expert = StudyRow("expert", Path("b.h5"), "cd" * 32, None, 0, "bias_cost")
+    rows = [(oracle, _result("reactive", [True] * 6), 40, "`cmd a`"),
+            (expert, _result("reactive", [False] * 6), 130, "`cmd b`")]
     study = TaskStudy("overhand", "holdout", nn, rows, ["expert: 20 executions reached the knot, size 80 skipped"])
     md = render_study([study], command="knotlab study --task overhand", revision="abc", C=100, D=1,
                       margins="trajectory")
@@ -40,6 +43,7 @@ def test_study_table_pairs_every_row_with_nearest_neighbour(tmp_path: Path) -> N
     (["--labels", "no-equals-sign"], "--labels takes NAME=PATH"),
     (["--labels", "x=/nonexistent/labels.h5"], "--labels x: no labels file at /nonexistent/labels.h5"),
     (["--sizes", "40,zero"], "--sizes takes positive integers and 'all'"),
+    (["--features", "bias_cost,colour"], "--features: unknown feature set 'colour'"),
 ])
 def test_study_input_errors_name_the_problem(extra: list[str], message: str, tmp_path: Path,
                                              capsys: pytest.CaptureFixture[str]) -> None:
@@ -69,7 +73,7 @@ def test_study_trains_evaluates_and_reuses_its_cache(
     assert "## overhand, 1 `seed:5` states" in md and "| tiny | 1 | bias_cost |" in md
     assert "--states seed:5" in md and out.with_suffix(".png").is_file()
     models = sorted((tmp_path / "overhand" / "study" / "models").iterdir())
-    assert [m.name for m in models] == ["tiny_bias_cost_C100_D1.json"]
+    assert [m.name for m in models] == [f"tiny-{sha256_file(labels)[:10]}_bias_cost_C100_D1.json"]
     assert main(study) == 0
     again = capsys.readouterr().out
     assert "episodes)" not in again and "wrote " in again  # cached: no episode was run
