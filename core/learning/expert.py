@@ -129,8 +129,7 @@ class Expert:
     def judge(self, state: RopeState, cloud_n3: np.ndarray, *, remaining: int) -> list[Judged]:
         """The ``n_candidates`` cheapest candidates, simulated and judged, in cost order, up to the first
         that ties the goal: it is the best (ties now rank first, ties go to the lower cost), so the rest
-        would not change the label and are not simulated (a third of the simulations of an overhand
-        execution, with their pull tests)."""
+        would not change the label and are not simulated (nor pulled)."""
         cost_a = self.extractor.costs(cloud_n3)
         order = np.lexsort((np.arange(len(cost_a)), cost_a))[: self.params.n_candidates]
         judged: list[Judged] = []
