@@ -81,6 +81,8 @@ def evaluate_to_file(task: str, kind: str, library_path: str, model_path: str | 
         if not Path(model_path).is_file():
             raise CliError(f"no model file at {model_path}")
         model_json = Path(model_path).read_text(encoding="utf-8")
+    # keyed by the code and files as they are when the episodes start (edits during a run must not relabel it)
+    key = evaluation_key(task, kind, library_path, model_path, states_name, width=width, depth=depth)
     spec = PolicySpec(kind, library_path, model_json, width=width, depth=depth)  # type: ignore[arg-type]
     executor = SerialExecutor() if workers <= 1 else LocalProcessExecutor(workers)
     bar = common.progress_bar(len(states), f"{spec.label} {task} {states_name}", "episode")
@@ -96,7 +98,6 @@ def evaluate_to_file(task: str, kind: str, library_path: str, model_path: str | 
                           indices=indices, states_name=states_name, model_path=model_path)
     finally:
         bar.close()
-    key = evaluation_key(task, kind, library_path, model_path, states_name, width=width, depth=depth)
     result = dataclasses.replace(result, extra={**result.extra, "key": key, "git_revision": git_revision()})
     out.parent.mkdir(parents=True, exist_ok=True)
     write_result(result, out)
