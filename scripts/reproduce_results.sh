@@ -19,9 +19,10 @@ N_EVAL=${N_EVAL:-100}      # first N evaluation states; a larger N_EVAL later ru
 TUNE_N=${TUNE_N:-50}
 TABLE2=${TABLE2:-1}
 TUNE=${TUNE:-1}  # 0: the paper's C and D (the report says so)
-# Labeler options (knotlab label --auto: the judging expert by default; LABEL_ARGS="--labeler oracle" for
-# the older search oracle) are recorded in the labels file, and --resume checks them.
-LABEL_ARGS=${LABEL_ARGS:-}
+# Labeler options are recorded in the labels file, and --resume checks them: the committed
+# docs/results/<task>/labels.h5 are still the search oracle's (the judging expert, knotlab label's
+# default, is labelling docs/results/overhand/labels_expert.h5: docs/results/README.md).
+LABEL_ARGS=${LABEL_ARGS:-"--labeler oracle"}
 
 table2=()
 [ "$TABLE2" = 1 ] || table2=(--no-table2)
