@@ -60,6 +60,7 @@ def test_expert_params_are_checked() -> None:
         ExpertParams(n_candidates=0)
 
 
+@pytest.mark.slow  # ~2 min: an execution judged twice, once with every candidate and rollout in full
 def test_cut_rollouts_and_the_stop_at_a_tie_choose_what_judging_everything_would(
         tiny_library: DemoLibrary) -> None:  # noqa: F811
     """The expert's shortcuts change no label: from each state of an execution, every one of the
