@@ -53,14 +53,19 @@ def test_study_input_errors_name_the_problem(extra: list[str], message: str, tmp
     assert not (tmp_path / "l.md").exists()
 
 
-@pytest.mark.slow  # ~3 min: a labelled execution and two one-state episodes of up to 5 simulations
+@pytest.mark.slow  # ~2 min: two one-state episodes of up to 5 simulations
 def test_study_trains_evaluates_and_reuses_its_cache(
         tiny_library_path: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """A real run on the tiny library: one labelled execution, one drawn state; run again, nothing is
     trained or evaluated anew."""
-    labels = tmp_path / "labels.h5"
-    assert main(["label", "--auto", "--task", "overhand", "--library", str(tiny_library_path), "--workers", "1",
-                 "--n-candidates", "4", "--rollouts", "1", "--rounds", "0", "--out", str(labels), "--n", "1"]) == 0
+    from core.demos.library import read_library
+    from core.learning.labels import LabelledRun, LabelledStep, LabelSet, write_labels
+
+    # the labels: the tiny library's own demonstration from seg01's recorded start
+    segs = [s for s in read_library(tiny_library_path) if 1 <= s.step <= 2]  # the overhand appears after seg02
+    steps = tuple(LabelledStep(s.rope_state_l13, s.cloud_n3.astype(float), s.name, i == len(segs) - 1)
+                  for i, s in enumerate(segs))
+    labels = write_labels(LabelSet((LabelledRun(0, "overhand", None, steps),), (), "overhand"), tmp_path / "labels.h5")
     out = tmp_path / "learning.md"
     study = ["study", "--task", "overhand", "--library", str(tiny_library_path), "--runs-dir", str(tmp_path),
              "--workers", "1", "--labels", f"tiny={labels}", "--sizes", "all", "--states", "seed:5", "--n", "1",
