@@ -16,6 +16,14 @@ from typing import Any
 from cli.main import CliError
 
 
+def add_task_list_options(p: argparse.ArgumentParser) -> None:
+    """The options of commands that run over several tasks (report, study)."""
+    p.add_argument("--task", action="append", help="task(s) (default both)")
+    p.add_argument("--library", help="library HDF5 (only with one --task)")
+    p.add_argument("--runs-dir", default="runs")
+    p.add_argument("--workers", type=int)
+
+
 def add_options(p: argparse.ArgumentParser, *, task_required: bool = True) -> None:
     p.add_argument("--task", required=task_required, help="overhand or figure_eight")
     p.add_argument("--library", help="library HDF5 (default: the shipped one of the task)")

@@ -300,10 +300,7 @@ def _paired_lines(tasks: list[str], table1: dict[str, dict[str, Any]], names: di
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("report", help="reproduce Tables I and II (Markdown + PNG)")
-    p.add_argument("--task", action="append", help="task(s) (default both)")
-    p.add_argument("--library", help="library HDF5 (only with one --task)")
-    p.add_argument("--runs-dir", default="runs")
-    p.add_argument("--workers", type=int)
+    common.add_task_list_options(p)
     p.add_argument("--labels", help="labels HDF5 (only with one --task)")
     p.add_argument("--n", type=int, help="first N evaluation states only (default all 100)")
     p.add_argument("--rows", nargs="+", default=list(TABLE1), choices=list(TABLE1))

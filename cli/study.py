@@ -235,10 +235,7 @@ def plot_learning_curves(path: Path, sections: list[TaskStudy]) -> None:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("study", help="learning study: label sets and sizes against NN on holdout states")
-    p.add_argument("--task", action="append", help="task(s) (default both)")
-    p.add_argument("--library", help="library HDF5 (only with one --task)")
-    p.add_argument("--runs-dir", default="runs")
-    p.add_argument("--workers", type=int)
+    common.add_task_list_options(p)
     p.add_argument("--labels", action="append", metavar="NAME=PATH",
                    help="a label set to study (repeat; {task} in PATH is replaced; default: "
                         "committed=docs/results/{task}/labels.h5)")
