@@ -5,6 +5,9 @@
 - ``training``: from a label set to a trained ``QModel`` (``TrainConfig``, ``train_model``, ``subsets``).
 - ``labels``: labelled executions independent of the database and the labels HDF5 file
   (``LabelSet``, ``read_labels``, ``write_labels``).
-- ``oracle``: the automatic expert that labels executions with the true simulator (``Oracle``,
+- ``crossval``: held-out picks of a Q-function at labelled states, against nearest neighbour (no simulation).
+- ``expert``: the judging automatic expert (``Expert``): the best of the K cheapest candidates, judged
+  by rollouts; the default labeler.
+- ``oracle``: the older automatic expert that labels executions with the true simulator (``Oracle``,
   ``label_many``); ``oracle_bootstrap``: labelling in rounds guided by a model of the rounds before.
 """
