@@ -16,24 +16,20 @@ goal knot at some step without failure: the episodes agree with the old protocol
 so it is the count the old protocol gives). Episode files written before the pull test have
 neither: they read as ``judged_by="loose"`` (``success`` is the loose verdict, ``pulled`` None).
 
-Policies are described by a picklable ``PolicySpec`` so that worker processes build them once
-(``build_policy``). Executors run episode jobs: ``SerialExecutor`` in this process,
-``LocalProcessExecutor`` in a pool of *spawned* processes (the batch registration runs numba/OpenMP,
-which is not fork-safe), and any cluster engine can implement the ``Executor`` protocol (``map``
-over jobs with a callback per finished job). Results do not depend on the executor: every outcome
-is a function of (state, action) only.
+Policies are described by a picklable ``PolicySpec`` so that each worker builds one once
+(``EpisodeRunner``, the per-worker setup of ``run_episodes``). Episodes run on any
+``core.parallel.executor.Executor``: serial, a local pool of spawned processes (the default) or Ray.
+Results do not depend on the executor: every outcome is a function of (state, action) only.
 """
 
 from __future__ import annotations
 
-import concurrent.futures as cf
-import multiprocessing as mp
-import os
+import dataclasses
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Protocol
+from typing import Any, Literal
 
 import numpy as np
 
@@ -44,6 +40,7 @@ from core.demos.library import DemoLibrary, read_library
 from core.knots import KnotType
 from core.learning.features import FeatureExtractor
 from core.learning.qmodel import QModel
+from core.parallel.executor import Check, Executor, WorkerSetup, make_executor
 from core.sim.pull import PullVerdict
 from core.sim.state import RopeState
 
@@ -238,7 +235,7 @@ def _policy_library(policy: Policy) -> DemoLibrary:
 
 
 # ----------------------------------------------------------------------------------------------
-# Executors
+# Episodes on an executor
 
 
 @dataclass(frozen=True)
@@ -250,16 +247,8 @@ class EpisodeJob:
 ResultCallback = Callable[[EpisodeResult], None]
 
 
-class Executor(Protocol):
-    """Runs episode jobs of one policy; calls ``on_result`` as each finishes (any order); returns
-    the results in job order."""
-
-    def map(self, spec: PolicySpec, config: EpisodeConfig, jobs: Sequence[EpisodeJob], *,
-            on_result: ResultCallback | None = None) -> list[EpisodeResult]: ...
-
-
-class _Runtime:
-    """A policy built once per process."""
+class EpisodeRunner:
+    """A policy built once per worker (``core.parallel.executor.WorkerSetup`` of ``run_episode_job``)."""
 
     def __init__(self, spec: PolicySpec, config: EpisodeConfig) -> None:
         self.config = config
@@ -270,68 +259,28 @@ class _Runtime:
         state = RopeState.from_array(job.state_l13, link_length=self.config.mdp.rope.link_length)
         return run_episode(self.policy, state, config=self.config, transition=self.transition, index=job.index)
 
-
-class SerialExecutor:
-    def map(self, spec: PolicySpec, config: EpisodeConfig, jobs: Sequence[EpisodeJob], *,
-            on_result: ResultCallback | None = None) -> list[EpisodeResult]:
-        runtime = _Runtime(spec, config)
-        out = []
-        try:
-            for job in jobs:
-                result = runtime.run(job)
-                if on_result is not None:
-                    on_result(result)
-                out.append(result)
-        finally:
-            runtime.transition.close()
-        return out
+    def close(self) -> None:
+        self.transition.close()
 
 
-_WORKER: _Runtime | None = None
+def run_episode_job(runner: EpisodeRunner, job: EpisodeJob) -> EpisodeResult:
+    return runner.run(job)
 
 
-def _init_worker(spec: PolicySpec, config: EpisodeConfig) -> None:
-    global _WORKER
-    from core.parallel.worker_guard import exit_with_parent
-
-    exit_with_parent()
-    _WORKER = _Runtime(spec, config)
-
-
-def _run_job(job: EpisodeJob) -> EpisodeResult:
-    assert _WORKER is not None, "worker not initialised"
-    return _WORKER.run(job)
-
-
-class LocalProcessExecutor:
-    """A pool of ``n_workers`` spawned processes (default: all cores), each building the policy once.
-    Registration inside workers runs single-threaded by default (the cores are busy with episodes)."""
-
-    def __init__(self, n_workers: int | None = None, *, single_threaded_registration: bool = True) -> None:
-        self.n_workers = n_workers or os.cpu_count() or 1
-        self.single_threaded_registration = single_threaded_registration
-
-    def map(self, spec: PolicySpec, config: EpisodeConfig, jobs: Sequence[EpisodeJob], *,
-            on_result: ResultCallback | None = None) -> list[EpisodeResult]:
-        if self.single_threaded_registration:
-            spec = PolicySpec(spec.kind, spec.library_path, spec.model_json, spec.width, spec.depth,
-                              parallel_registration=False)
-        results: dict[int, EpisodeResult] = {}
-        ctx = mp.get_context("spawn")
-        with cf.ProcessPoolExecutor(max_workers=min(self.n_workers, max(1, len(jobs))), mp_context=ctx,
-                                    initializer=_init_worker, initargs=(spec, config)) as pool:
-            futures = {pool.submit(_run_job, job): k for k, job in enumerate(jobs)}
-            for fut in cf.as_completed(futures):
-                result = fut.result()
-                results[futures[fut]] = result
-                if on_result is not None:
-                    on_result(result)
-        return [results[k] for k in range(len(jobs))]
-
-
-def default_executor(n_workers: int | None = None) -> Executor:
-    n = n_workers or os.cpu_count() or 1
-    return SerialExecutor() if n <= 1 else LocalProcessExecutor(n)
+def run_episodes(spec: PolicySpec, config: EpisodeConfig, jobs: Sequence[EpisodeJob], *, executor: Executor,
+                 on_result: ResultCallback | None = None, check: Check | None = None) -> list[EpisodeResult]:
+    """The episodes of ``jobs`` on ``executor`` (each worker builds the policy once); ``on_result`` as
+    each finishes (any order); results in job order. With more than one worker, registration inside
+    workers runs single-threaded (the cores are busy with episodes; the results are the same)."""
+    if executor.workers > 1:
+        spec = dataclasses.replace(spec, parallel_registration=False)
+    results: dict[int, EpisodeResult] = {}
+    for k, result in executor.map(run_episode_job, jobs, setup=WorkerSetup(EpisodeRunner, (spec, config)),
+                                  check=check):
+        results[k] = result
+        if on_result is not None:
+            on_result(result)
+    return [results[k] for k in range(len(jobs))]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -391,15 +340,20 @@ class EvaluationResult:
 
 def evaluate(spec: PolicySpec, states: Sequence[RopeState], *, config: EpisodeConfig,
              executor: Executor | None = None, progress: ResultCallback | None = None,
-             indices: Iterable[int] | None = None, states_name: str = "", model_path: str | None = None
-             ) -> EvaluationResult:
-    """Run ``spec`` from each of ``states`` (episode e gets ``indices[e]``, default e)."""
+             indices: Iterable[int] | None = None, states_name: str = "", model_path: str | None = None,
+             check: Check | None = None) -> EvaluationResult:
+    """Run ``spec`` from each of ``states`` (episode e gets ``indices[e]``, default e) on ``executor``
+    (default: a local pool of all cores, closed afterwards); ``check``: see ``core.parallel.executor``."""
     idx = list(indices) if indices is not None else list(range(len(states)))
     if len(idx) != len(states):
         raise ValueError(f"{len(idx)} indices for {len(states)} states")
     jobs = [EpisodeJob(i, s.to_array()) for i, s in zip(idx, states, strict=True)]
     t0 = time.perf_counter()
-    episodes = (executor or default_executor()).map(spec, config, jobs, on_result=progress)
+    if executor is None:
+        with make_executor(kind="local") as own:
+            episodes = run_episodes(spec, config, jobs, executor=own, on_result=progress, check=check)
+    else:
+        episodes = run_episodes(spec, config, jobs, executor=executor, on_result=progress, check=check)
     return EvaluationResult(spec.describe(), config.task, states_name, tuple(episodes), time.perf_counter() - t0,
                             model_path)
 
@@ -416,6 +370,6 @@ def read_result(path: str | Path) -> EvaluationResult:
     return EvaluationResult.from_dict(json.loads(Path(path).read_text(encoding="utf-8")))
 
 
-__all__ = ["EpisodeConfig", "EpisodeJob", "EpisodeResult", "EvaluationResult", "Executor", "LocalProcessExecutor",
-           "PolicySpec", "SerialExecutor", "build_policy", "default_executor", "evaluate", "extractor_for_model",
-           "read_result", "run_episode", "write_result"]
+__all__ = ["EpisodeConfig", "EpisodeJob", "EpisodeResult", "EpisodeRunner", "EvaluationResult", "PolicySpec",
+           "build_policy", "evaluate", "extractor_for_model", "read_result", "run_episode", "run_episode_job",
+           "run_episodes", "write_result"]

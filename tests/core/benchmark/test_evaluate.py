@@ -8,14 +8,14 @@ from pathlib import Path
 from core.benchmark.evaluate import (
     EpisodeConfig,
     EvaluationResult,
-    LocalProcessExecutor,
     PolicySpec,
-    SerialExecutor,
     evaluate,
     read_result,
     write_result,
 )
 from core.demos.library import DemoLibrary
+from core.parallel.local import LocalExecutor
+from core.parallel.serial import SerialExecutor
 from tests.core.tiny_library import shifted, start_of, tiny_library  # noqa: F401
 
 
@@ -28,7 +28,8 @@ def test_nn_evaluation_serial_and_pool_agree(tiny_library: DemoLibrary, tiny_lib
     serial = evaluate(spec, states, config=config, executor=SerialExecutor(), progress=lambda r: seen.append(r.index),
                       indices=[5, 7], states_name="test")
     assert sorted(seen) == [5, 7]
-    pooled = evaluate(spec, states, config=config, executor=LocalProcessExecutor(2), indices=[5, 7])
+    with LocalExecutor(workers=2) as pool:
+        pooled = evaluate(spec, states, config=config, executor=pool, indices=[5, 7])
     for a, b in zip(serial.episodes, pooled.episodes, strict=True):
         assert (a.index, a.actions, a.success, a.failure, a.final_knot) == (b.index, b.actions, b.success, b.failure,
                                                                             b.final_knot)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import os
 import signal
+import threading
 import time
 from pathlib import Path
 
@@ -76,18 +77,39 @@ def test_task_errors_propagate_and_queued_futures_cancel() -> None:
         assert local.submit(pow, 3, 2).result(timeout=30) == 9
 
 
+def kill_when_started(directory: Path, k: int, killed: list[int]) -> threading.Thread:
+    """A thread that kill -9s the worker running item ``k`` as soon as it has started (it sleeps then)
+    and appends its pid to ``killed``."""
+    def run() -> None:
+        pid = int(_wait_for_pids_of(directory, k))
+        os.kill(pid, signal.SIGKILL)
+        killed.append(pid)
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    return thread
+
+
+def _wait_for_pids_of(directory: Path, k: int, timeout: float = 60.0) -> str:
+    t0 = time.monotonic()
+    path = directory / f"{k}.pid"
+    while time.monotonic() - t0 < timeout:
+        if path.exists() and (text := path.read_text()):
+            return text
+        time.sleep(0.02)
+    raise AssertionError(f"item {k} did not start in {timeout} s")
+
+
 def test_a_killed_local_worker_loses_nothing(tmp_path: Path) -> None:
     """kill -9 of a worker mid-run: its task runs again on a replacement, every result arrives once."""
-    items = [(k, str(tmp_path), 1.5 if k < 2 else 0.05) for k in range(6)]
+    items = [(k, str(tmp_path), 2.0 if k == 0 else 0.05) for k in range(6)]
     with LocalExecutor(workers=2) as local:
-        results = local.map(pid_then_sleep, items, setup=WorkerSetup(offset_state, (100,)))
-        first = next(results)  # the pool is running
-        victim = _wait_for_pids(tmp_path, 2)[1] if first[0] == 0 else _wait_for_pids(tmp_path, 1)[0]
-        if _alive(victim):
-            os.kill(victim, signal.SIGKILL)
-        rest = list(results)
-    got = dict([first, *rest])
+        killed: list[int] = []
+        killer = kill_when_started(tmp_path, 0, killed)
+        got = dict(local.map(pid_then_sleep, items, setup=WorkerSetup(offset_state, (100,))))
+        killer.join()
     assert sorted(got) == list(range(6)) and [got[k][0] for k in range(6)] == [100 + k for k in range(6)]
+    assert killed and got[0][1] != killed[0]  # item 0 was finished by another (the replacement) worker
 
 
 def test_a_worker_that_dies_twice_fails_with_a_clear_message() -> None:
