@@ -33,8 +33,6 @@ Everything is deterministic for a start state (and therefore for a seed).
 
 from __future__ import annotations
 
-import concurrent.futures as cf
-import multiprocessing as mp
 import time
 from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
@@ -49,6 +47,7 @@ from core.demos.library import DemoLibrary, read_library
 from core.learning.features import FeatureExtractor
 from core.learning.labels import CandidateRecord, FailureRecord, LabelledRun, LabelledStep, pull_verdict_json
 from core.learning.qmodel import QModel
+from core.parallel.executor import Executor, WorkerSetup, make_executor
 from core.sim.state import RopeState
 
 if TYPE_CHECKING:
@@ -234,10 +233,7 @@ class Oracle:
 
 
 # ----------------------------------------------------------------------------------------------
-# Many executions, in spawned worker processes
-
-
-_WORKER: tuple[Oracle | Expert, list[RopeState], bool] | None = None
+# Many executions, on an executor (core.parallel)
 
 
 def _starts(library: DemoLibrary, config: EpisodeConfig) -> list[RopeState]:
@@ -256,76 +252,68 @@ def start_state(oracle: Oracle | Expert, starts: list[RopeState], draw_seed: int
     return perturb(src, rng, world)
 
 
-def _init(library_path: str, config: EpisodeConfig, params: LabelerParams, dagger: bool) -> None:
-    global _WORKER
-    from core.learning.expert import Expert, ExpertParams
+class Labeller:
+    """A worker's labeler (the oracle or the judging expert) and the library's start states, built once
+    (the ``core.parallel.executor.WorkerSetup`` of ``label_job``)."""
 
-    library = read_library(library_path)
-    labeler: Oracle | Expert
-    if isinstance(params, ExpertParams):
-        labeler = Expert(library, config=config, params=params, parallel_registration=False)
-    else:
-        labeler = Oracle(library, config=config, params=params, parallel_registration=False)
-    _WORKER = (labeler, _starts(library, config), dagger)
+    def __init__(self, library_path: str, config: EpisodeConfig, params: LabelerParams, dagger: bool) -> None:
+        from core.learning.expert import Expert, ExpertParams
+
+        library = read_library(library_path)
+        self.labeler: Oracle | Expert
+        if isinstance(params, ExpertParams):
+            self.labeler = Expert(library, config=config, params=params, parallel_registration=False)
+        else:
+            self.labeler = Oracle(library, config=config, params=params, parallel_registration=False)
+        self.starts = _starts(library, config)
+        self.dagger = dagger
+
+    def label(self, execution_id: int, draw_seed: int) -> OracleResult:
+        from core.learning.expert import Expert
+
+        labeler = self.labeler
+        start = start_state(labeler, self.starts, draw_seed)
+        if isinstance(labeler, Expert):
+            remaining = None
+            if self.dagger:  # start where the rollout policy (the current model) goes wrong
+                start, remaining = labeler.policy_start(start, labeler.rollout_policy)
+            return labeler.label(start, execution_id=execution_id, seed=draw_seed, remaining=remaining)
+        return labeler.label(start, execution_id=execution_id, seed=draw_seed)
+
+    def close(self) -> None:
+        self.labeler.close()
 
 
-def _init_pool_worker(library_path: str, config: EpisodeConfig, params: LabelerParams, dagger: bool) -> None:
-    from core.parallel.worker_guard import exit_with_parent
-
-    exit_with_parent()
-    _init(library_path, config, params, dagger)
-
-
-def _job(job: tuple[int, int]) -> OracleResult:
-    from core.learning.expert import Expert
-
-    assert _WORKER is not None
-    execution_id, draw_seed = job
-    labeler, starts, dagger = _WORKER
-    start = start_state(labeler, starts, draw_seed)
-    if isinstance(labeler, Expert):
-        remaining = None
-        if dagger:  # start where the rollout policy (the current model) goes wrong
-            start, remaining = labeler.policy_start(start, labeler.rollout_policy)
-        return labeler.label(start, execution_id=execution_id, seed=draw_seed, remaining=remaining)
-    return labeler.label(start, execution_id=execution_id, seed=draw_seed)
+def label_job(labeller: Labeller, job: tuple[int, int]) -> OracleResult:
+    """Execution ``job[0]`` from the start drawn with seed ``job[1]``."""
+    return labeller.label(*job)
 
 
 def label_many(library_path: str, config: EpisodeConfig, *, n: int, seed: int = LABEL_SEED,
                params: LabelerParams | None = None, n_workers: int = 1, skip: Collection[int] = (),
-               on_result: Callable[[OracleResult], None] | None = None, dagger: bool = False) -> list[OracleResult]:
+               on_result: Callable[[OracleResult], None] | None = None, dagger: bool = False,
+               executor: Executor | None = None) -> list[OracleResult]:
     """Label executions 0..n-1 except ``skip`` from perturbed starts drawn with ``seed`` (execution i
-    starts from ``core.benchmark.tasks.draw_seeds(seed, n)[i]``, so a longer run extends a shorter one), in
-    ``n_workers`` spawned processes if > 1; results in execution order. ``params``: the oracle's, or the
-    judging expert's (``core.learning.expert.ExpertParams``; with ``dagger`` each execution starts where
-    the expert's rollout model goes wrong, see ``Expert.policy_start``)."""
+    starts from ``core.benchmark.tasks.draw_seeds(seed, n)[i]``, so a longer run extends a shorter one),
+    on ``executor`` (default: a local pool of ``n_workers`` spawned processes, this process if 1);
+    results in execution order. ``params``: the oracle's, or the judging expert's
+    (``core.learning.expert.ExpertParams``; with ``dagger`` each execution starts where the expert's
+    rollout model goes wrong, see ``Expert.policy_start``)."""
     from core.benchmark.tasks import draw_seeds
 
     params = params or OracleParams()
     jobs = [job for job in enumerate(draw_seeds(seed, n)) if job[0] not in skip]
+    if executor is None:
+        with make_executor(kind="local", workers=n_workers) as own:
+            return label_many(library_path, config, n=n, seed=seed, params=params, skip=skip, on_result=on_result,
+                              dagger=dagger, executor=own)
     results: dict[int, OracleResult] = {}
-    if n_workers <= 1:
-        _init(library_path, config, params, dagger)
-        try:
-            for job in jobs:
-                r = _job(job)
-                results[job[0]] = r
-                if on_result:
-                    on_result(r)
-        finally:
-            assert _WORKER is not None
-            _WORKER[0].close()
-    else:
-        ctx = mp.get_context("spawn")
-        with cf.ProcessPoolExecutor(max_workers=n_workers, mp_context=ctx, initializer=_init_pool_worker,
-                                    initargs=(library_path, config, params, dagger)) as pool:
-            futures = {pool.submit(_job, job): job[0] for job in jobs}
-            for fut in cf.as_completed(futures):
-                r = fut.result()
-                results[futures[fut]] = r
-                if on_result:
-                    on_result(r)
+    setup = WorkerSetup(Labeller, (library_path, config, params, dagger))
+    for k, r in executor.map(label_job, jobs, setup=setup):
+        results[jobs[k][0]] = r
+        if on_result:
+            on_result(r)
     return [results[i] for i, _ in jobs]
 
 
-__all__ = ["LABEL_SEED", "Oracle", "OracleParams", "OracleResult", "label_many", "start_state"]
+__all__ = ["LABEL_SEED", "Labeller", "Oracle", "OracleParams", "OracleResult", "label_job", "label_many", "start_state"]

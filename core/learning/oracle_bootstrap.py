@@ -23,6 +23,7 @@ from core.demos.library import read_library
 from core.learning.labels import LabelSet
 from core.learning.oracle import LabelerParams, OracleResult, label_many
 from core.learning.training import TrainConfig, train_model
+from core.parallel.executor import Executor
 
 GUIDE_TRAINING = TrainConfig(feature_set="bias_cost", C=100.0, D=1.0)
 
@@ -53,6 +54,7 @@ def train_guide(library_path: str, labels: LabelSet, *, task: str) -> str:
 
 def label_bootstrapped(library_path: str, config: EpisodeConfig, *, n: int, every: int, seed: int,
                        params: LabelerParams, kept: LabelSet, n_workers: int = 1,
+                       executor: Executor | None = None,
                        on_round: Callable[[int, range, bool], None] | None = None,
                        on_result: Callable[[OracleResult], None] | None = None) -> list[OracleResult]:
     """Label executions 0..n-1 not already in ``kept`` (a file being resumed) in rounds (module doc).
@@ -60,7 +62,7 @@ def label_bootstrapped(library_path: str, config: EpisodeConfig, *, n: int, ever
     The model of the rounds before guides the oracle (``OracleParams.guide``) or, for the judging
     expert (``ExpertParams``), judges its rollouts and picks where each execution starts
     (``label_many(dagger=True)``). ``on_round(index, executions, guided)`` is called before each round
-    that has work left."""
+    that has work left. ``executor``: as ``label_many``'s (default: a local pool of ``n_workers``)."""
     from core.learning.expert import ExpertParams
 
     done = {r.execution_id for r in kept.runs} | {f.execution_id for f in kept.failures
@@ -81,7 +83,8 @@ def label_bootstrapped(library_path: str, config: EpisodeConfig, *, n: int, ever
         else:
             guided, dagger = replace(params, guide=guide), False
         results += label_many(library_path, config, n=ids.stop, seed=seed, params=guided, n_workers=n_workers,
-                              skip=set(range(ids.start)) | done, on_result=on_result, dagger=dagger)
+                              skip=set(range(ids.start)) | done, on_result=on_result, dagger=dagger,
+                              executor=executor)
     return results
 
 

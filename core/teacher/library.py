@@ -3,8 +3,9 @@
 1. *Demonstrations*: attempt a = 0, 1, ... draws a start state (``core.teacher.starts``) and the
    teacher's parameters from ``np.random.default_rng(attempt_seed(seed, a))`` and runs the script;
    the first ``n_demos`` successful attempts (in attempt order) become ``demo{K}-seg{NN}``, one
-   segment per step. Attempts run in parallel (spawn processes) in chunks; results are used in
-   attempt order, never in completion order, so the library does not depend on the worker count.
+   segment per step. Attempts run in parallel (on a ``core.parallel`` executor) in chunks; results
+   are used in attempt order, never in completion order, so the library does not depend on the
+   worker count or the executor.
 2. *Recoveries* (tasks with ``n_recoveries > 0``): attempt r (generator ``recovery_seed(seed, r)``)
    picks a demonstration segment of a step that may fail, perturbs its start state by the benchmark
    protocol and transfers the segment onto it with ``core.benchmark.mdp.Transition`` (exact registration).
@@ -18,7 +19,6 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
-import multiprocessing as mp
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -28,6 +28,7 @@ import numpy as np
 from core.benchmark.mdp import MDPParams, Transition
 from core.benchmark.tasks import git_revision, perturb
 from core.demos.library import DemoLibrary, Segment, segment_name
+from core.parallel.executor import Executor, make_executor
 from core.sim.state import RopeState
 from core.teacher import get_script
 from core.teacher.base import ScriptRun, StepRecord, params_dict, run_script
@@ -129,15 +130,10 @@ def _recovery_job(job: tuple[str, int, int, Segment]) -> tuple[int, str, list[St
         return rec_seed, seg.name, _light(run.records), "recovered"
 
 
-def _parallel(fn: Callable[[Any], Any], jobs: list[Any], workers: int) -> Iterator[Any]:
-    """Results of ``fn`` over ``jobs`` in job order (spawned workers: numba/OpenMP dislike fork)."""
-    if workers <= 1:
-        yield from map(fn, jobs)
-        return
-    from core.parallel.worker_guard import exit_with_parent
-
-    with mp.get_context("spawn").Pool(workers, initializer=exit_with_parent) as pool:
-        yield from pool.imap(fn, jobs)
+def _in_order(executor: Executor, fn: Callable[[Any], Any], jobs: list[Any]) -> Iterator[Any]:
+    """Results of ``fn`` over ``jobs`` in job order, as they become available."""
+    for _, result in executor.map(fn, jobs, order="input"):
+        yield result
 
 
 # ----------------------------------------------------------------------------------------------
@@ -163,10 +159,16 @@ class BuildReport:
 
 
 def build_library(task: str, seed: int, *, spec: LibrarySpec | None = None, workers: int = 2,
-                  progress: bool = True, report: BuildReport | None = None) -> DemoLibrary:
-    """Generate ``task``'s library from ``seed`` (see the module docstring)."""
+                  progress: bool = True, report: BuildReport | None = None,
+                  executor: Executor | None = None) -> DemoLibrary:
+    """Generate ``task``'s library from ``seed`` (see the module docstring) on ``executor`` (default: a
+    local pool of ``workers`` processes, this process if 1); the result does not depend on either."""
+    if executor is None:
+        with make_executor(kind="local", workers=workers) as own:
+            return build_library(task, seed, spec=spec, progress=progress, report=report, executor=own)
     from tqdm import tqdm
 
+    workers = executor.workers
     spec = spec or LIBRARY_SPECS[task]
     report = report if report is not None else BuildReport()
     segments: list[Segment] = []
@@ -180,7 +182,7 @@ def build_library(task: str, seed: int, *, spec: LibrarySpec | None = None, work
         chunk = max(2 * workers, int(1.3 * (spec.n_demos - n_ok)) + 1)
         jobs = [(task, attempt_seed(seed, a), spec.starts) for a in range(attempt, min(attempt + chunk,
                                                                                           spec.max_attempts))]
-        for demo_seed, ok, error, records, params in _parallel(_demo_job, jobs, workers):
+        for demo_seed, ok, error, records, params in _in_order(executor, _demo_job, jobs):
             attempt += 1
             report.demo_attempts += 1
             if n_ok >= spec.n_demos:
@@ -201,7 +203,7 @@ def build_library(task: str, seed: int, *, spec: LibrarySpec | None = None, work
         stop = min(rec_attempt + chunk, spec.max_recovery_attempts)
         seeds = [recovery_seed(seed, r) for r in range(rec_attempt, stop)]
         rec_jobs = [(task, s, len(candidates), candidates[_pick(s, len(candidates))[1]]) for s in seeds]
-        for rec_seed, source, records, note in _parallel(_recovery_job, rec_jobs, workers):
+        for rec_seed, source, records, note in _in_order(executor, _recovery_job, rec_jobs):
             rec_attempt += 1
             report.recovery_attempts += 1
             key = note.split(" (")[0]
