@@ -114,7 +114,9 @@ def _start_labeling(settings: Settings, session_factory: sessionmaker[Session]) 
     if n_reset:
         log.warning("%d candidate simulations were running when the server stopped: queued again", n_reset)
     simulator = SimulationService(session_factory, workers=settings.sim_workers,
-                                  max_frames=settings.replay_max_frames)
+                                  max_frames=settings.replay_max_frames,
+                                  executor="ray" if settings.executor == "ray" else "local",  # never serial
+                                  ray_address=settings.ray_address)
     labeling = LabelingContext(settings=settings, session_factory=session_factory, libraries=libraries,
                                simulator=simulator, broker=EventBroker())
     simulator.listener = labeling.candidate_changed

@@ -13,6 +13,10 @@ by ``settings_from_env`` (the app factory calls it when it is given no settings)
     KNOTLAB_START_WORKER               run the job worker in this app (1/0)  1
     KNOTLAB_LIBRARY_PATHS              task=path,... demonstration libraries  the shipped core/data/{task}_library.h5
     KNOTLAB_SIM_WORKERS                processes simulating candidates     2
+    KNOTLAB_EXECUTOR                   where jobs and candidate simulations run: local (spawned
+                                       processes), ray, serial (jobs in their own process; candidates
+                                       then still in local processes)      local
+    KNOTLAB_RAY_ADDRESS                the Ray cluster of KNOTLAB_EXECUTOR=ray (default: a local Ray)
     KNOTLAB_AUTO_SIMULATE              candidates simulated when a step opens (0 = on request only)  10
     KNOTLAB_PREPARE_AHEAD              prepare the next random start and likely next step in idle
                                        worker time (1/0; server.labeling.prepared)  1
@@ -31,6 +35,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import TypeVar
 
+from core.parallel.executor import EXECUTOR_KINDS, ExecutorKind
 from db.session import is_memory_sqlite
 
 ENV_PREFIX = "KNOTLAB_"
@@ -65,6 +70,8 @@ class Settings:
     # None: the shipped libraries (core/data/{task}_library.h5) of every known task that exist.
     library_paths: tuple[tuple[str, str], ...] | None = None
     sim_workers: int = 2
+    executor: ExecutorKind = "local"  # core.parallel.executor
+    ray_address: str | None = None
     auto_simulate: int = 10
     prepare_ahead: bool = True  # the next random start and likely next step (server.labeling.prepared)
     replay_max_frames: int = 60
@@ -89,6 +96,10 @@ class Settings:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.sim_workers < 1:
             raise ValueError(f"sim_workers must be >= 1, got {self.sim_workers}")
+        if self.executor not in EXECUTOR_KINDS:
+            raise ValueError(f"executor must be one of {', '.join(EXECUTOR_KINDS)}, got {self.executor!r}")
+        if self.ray_address is not None and self.executor != "ray":
+            raise ValueError("a Ray address (KNOTLAB_RAY_ADDRESS) needs the ray executor (KNOTLAB_EXECUTOR=ray)")
         if self.auto_simulate < 0:
             raise ValueError(f"auto_simulate must be >= 0, got {self.auto_simulate}")
         if self.replay_max_frames < 2:
@@ -158,6 +169,18 @@ def _optional_bool(raw: str) -> bool | None:
     return None if raw.lower() in ("auto", "") else _bool(raw)
 
 
+def _executor_kind(raw: str) -> ExecutorKind:
+    if raw not in EXECUTOR_KINDS:
+        raise ValueError(f"expected one of {', '.join(EXECUTOR_KINDS)}")
+    return raw  # narrowed to the Literal by the check above
+
+
+def executor_from_env(environ: Mapping[str, str] | None = None) -> tuple[ExecutorKind, str | None]:
+    """(``KNOTLAB_EXECUTOR``, ``KNOTLAB_RAY_ADDRESS``): what job processes read (they get no settings object)."""
+    env = os.environ if environ is None else environ
+    return _parse(env, "EXECUTOR", _executor_kind, Settings.executor), _parse(env, "RAY_ADDRESS", str, None)
+
+
 def settings_from_env(environ: Mapping[str, str] | None = None) -> Settings:
     """Settings from ``KNOTLAB_*`` variables of ``environ`` (default ``os.environ``)."""
     env = os.environ if environ is None else environ
@@ -176,6 +199,8 @@ def settings_from_env(environ: Mapping[str, str] | None = None) -> Settings:
         start_worker=_parse(env, "START_WORKER", _bool, defaults.start_worker),
         library_paths=_parse(env, "LIBRARY_PATHS", _library_paths, None),
         sim_workers=_parse(env, "SIM_WORKERS", int, defaults.sim_workers),
+        executor=executor_from_env(env)[0],
+        ray_address=executor_from_env(env)[1],
         auto_simulate=_parse(env, "AUTO_SIMULATE", int, defaults.auto_simulate),
         prepare_ahead=_parse(env, "PREPARE_AHEAD", _bool, defaults.prepare_ahead),
         replay_max_frames=_parse(env, "REPLAY_MAX_FRAMES", int, defaults.replay_max_frames),

@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
+from core.parallel.executor import checkpoint
 from core.demos.library import Segment
 from core.demos.trajectory import BimanualTrajectory
 from core.knots import KnotType, analyze
@@ -134,6 +135,7 @@ class Transition:
         self.close()
 
     def __call__(self, state: RopeState, segment: Segment, *, scene_cloud_n3: np.ndarray | None = None) -> Outcome:
+        checkpoint()  # a cancelled serial run (a server job) stops here, not after its whole episode
         t0 = time.perf_counter()
         p = self.params
         cloud = observe(state, p) if scene_cloud_n3 is None else scene_cloud_n3

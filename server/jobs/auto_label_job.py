@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import logging
-from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
@@ -22,6 +21,7 @@ from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
+from core.parallel.executor import WorkerSetup
 from db.base import utcnow
 from db.models import (
     Candidate,
@@ -34,8 +34,8 @@ from db.models import (
     Step,
 )
 from server.jobs.common import ORACLE_LABELER, JobError, job_library, qmodel_json, trained_model
+from server.jobs.executor import job_executor, job_workers
 from server.jobs.params import AutoLabelParams
-from server.jobs.pool import checked_transition, cpu_count, pool_map
 from server.jobs.progress import ProgressReporter
 from server.labeling.libraries import LoadedLibrary
 
@@ -68,37 +68,39 @@ class _Labelled:
     final_cloud_n3: np.ndarray | None
 
 
-_ORACLE: Any = None  # (Oracle, start states) of this process
+class _AutoLabeller:
+    """A worker's oracle or expert and its start states, built once per worker (the
+    ``core.parallel.executor.WorkerSetup`` of ``_label_one``)."""
+
+    def __init__(self, library_path: str, config: EpisodeConfig, oracle_params: OracleParams | ExpertParams,
+                 start_segment: str | None, dagger: bool, parallel_registration: bool) -> None:
+        from core.demos.library import read_library
+        from core.learning.expert import Expert, ExpertParams
+        from core.learning.oracle import Oracle
+        from core.sim.state import RopeState
+
+        library = read_library(library_path)
+        self.oracle: Oracle | Expert
+        if isinstance(oracle_params, ExpertParams):
+            self.oracle = Expert(library, config=config, params=oracle_params,
+                                 parallel_registration=parallel_registration)
+        else:
+            self.oracle = Oracle(library, config=config, params=oracle_params,
+                                 parallel_registration=parallel_registration)
+        link = config.mdp.rope.link_length
+        self.starts = [RopeState.from_array(s.rope_state_l13, link_length=link) for s in library
+                       if (s.name == start_segment if start_segment is not None else s.kind == "demo" and s.step == 0)]
+        if not self.starts and start_segment is not None:
+            raise JobError(f"the library {library_path} has no segment {start_segment!r}")
+        if not self.starts:
+            raise JobError(f"the library {library_path} has no step-0 demonstrations to start from")
+        self.dagger = dagger
+
+    def close(self) -> None:
+        self.oracle.close()
 
 
-def _init_oracle(library_path: str, config: EpisodeConfig, oracle_params: OracleParams | ExpertParams,
-                 start_segment: str | None, check: Callable[[], None] | None = None, dagger: bool = False) -> None:
-    global _ORACLE
-    from core.demos.library import read_library
-    from core.learning.expert import Expert, ExpertParams
-    from core.learning.oracle import Oracle
-    from core.sim.state import RopeState
-
-    library = read_library(library_path)
-    transition = checked_transition(config.mdp, check) if check is not None else None
-    oracle: Oracle | Expert
-    if isinstance(oracle_params, ExpertParams):
-        oracle = Expert(library, config=config, params=oracle_params, transition=transition,
-                        parallel_registration=check is not None)
-    else:
-        oracle = Oracle(library, config=config, params=oracle_params, transition=transition,
-                        parallel_registration=check is not None)
-    link = config.mdp.rope.link_length
-    starts = [RopeState.from_array(s.rope_state_l13, link_length=link) for s in library
-              if (s.name == start_segment if start_segment is not None else s.kind == "demo" and s.step == 0)]
-    if not starts and start_segment is not None:
-        raise JobError(f"the library {library_path} has no segment {start_segment!r}")
-    if not starts:
-        raise JobError(f"the library {library_path} has no step-0 demonstrations to start from")
-    _ORACLE = (oracle, starts, dagger)
-
-
-def _label_one(item: tuple[int, int | None]) -> _Labelled:
+def _label_one(worker: _AutoLabeller, item: tuple[int, int | None]) -> _Labelled:
     """Label execution ``k`` from the start drawn with ``seed`` (None: library start k, in turn; a
     ``start_segment`` is the only library start)."""
     from core.benchmark.mdp import observe
@@ -107,11 +109,11 @@ def _label_one(item: tuple[int, int | None]) -> _Labelled:
     from core.sim.state import RopeState
 
     k, seed = item
-    oracle, starts, dagger = _ORACLE
+    oracle, starts = worker.oracle, worker.starts
     start = starts[k % len(starts)] if seed is None else start_state(oracle, starts, seed)
     if isinstance(oracle, Expert):
         remaining = None
-        if dagger:  # as knotlab label --auto: where the rollout model's own run goes wrong
+        if worker.dagger:  # as knotlab label --auto: where the rollout model's own run goes wrong
             start, remaining = oracle.policy_start(start, oracle.rollout_policy)
         result = oracle.label(start, execution_id=k, seed=seed, remaining=remaining)
     else:
@@ -124,13 +126,6 @@ def _label_one(item: tuple[int, int | None]) -> _Labelled:
         outcome = oracle.cache.get(state, last.cloud_n3, oracle.library.index(last.action))
         final_l13, final_cloud = outcome.next_state.to_array(), outcome.next_cloud_n3
     return _Labelled(k, seed, start.to_array(), observe(start, oracle.config.mdp), result, final_l13, final_cloud)
-
-
-def _close_oracle() -> None:
-    global _ORACLE
-    if _ORACLE is not None:
-        _ORACLE[0].close()
-        _ORACLE = None
 
 
 def _oracle_labeler(session: Session) -> Labeler:
@@ -265,33 +260,28 @@ def auto_label(params: dict[str, Any], progress: ProgressReporter) -> dict[str, 
                 log.exception("the retraining hook failed after execution %s completed", execution_ids[-1])
         progress(done / p.n, f"{done}/{p.n} executions labelled, {counts['complete']} reached the knot")
 
-    workers = min(p.workers or cpu_count(), p.n)
-    progress(0.0, f"labelling {p.n} {p.task} executions ({workers} processes, {p.labeler})")
+    workers = job_workers(p.workers, p.n)
     labelled: list[_Labelled] = []
 
     def keep(k: int, item: _Labelled) -> None:
         labelled.append(item)
         store(k, item)
 
-    # the expert's rounds (knotlab label --auto's): each after the first uses a model of the earlier ones
-    size = (p.rounds or p.n) if p.labeler == "expert" else p.n
-    for start in range(0, p.n, size):
-        round_params, dagger = oracle_params, False
-        if start and p.labeler == "expert":
-            model = _round_model(str(lib.path), p.task, labelled)
-            round_params, dagger = replace(oracle_params, rollout_model=model), bool(model)
-        chunk = items[start:start + size]
-        if workers <= 1:
-            _init_oracle(str(lib.path), config, round_params, p.start_segment, progress.check_cancelled, dagger)
-            try:
-                for item in chunk:
-                    keep(item[0], _label_one(item))
-            finally:
-                _close_oracle()
-        else:
-            pool_map(n_workers=min(workers, len(chunk)), initializer=_init_oracle,
-                     initargs=(str(lib.path), config, round_params, p.start_segment, None, dagger), fn=_label_one,
-                     items=chunk, on_result=keep, progress=progress)
+    with job_executor(workers) as executor:
+        progress(0.0, f"labelling {p.n} {p.task} executions ({executor.workers} processes, {p.labeler})")
+        # the expert's rounds (knotlab label --auto's): each after the first uses a model of the earlier ones
+        size = (p.rounds or p.n) if p.labeler == "expert" else p.n
+        for start in range(0, p.n, size):
+            round_params, dagger = oracle_params, False
+            if start and p.labeler == "expert":
+                model = _round_model(str(lib.path), p.task, labelled)
+                round_params, dagger = replace(oracle_params, rollout_model=model), bool(model)
+            chunk = items[start:start + size]
+            # in this process registration may use the cores; in workers each runs single-threaded
+            setup = WorkerSetup(_AutoLabeller, (str(lib.path), config, round_params, p.start_segment, dagger,
+                                                executor.workers == 1))
+            for k, item in executor.map(_label_one, chunk, setup=setup, check=progress.check_cancelled):
+                keep(chunk[k][0], item)
     with progress.session_factory() as session:
         n_oracle = session.scalar(select(func.count()).select_from(Execution).where(
             Execution.task == p.task, Execution.source == ExecutionSource.ORACLE,

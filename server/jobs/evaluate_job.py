@@ -1,6 +1,7 @@
 """The ``evaluate`` job: a policy from benchmark initial states, stored as an ``evaluation_runs`` row with
 its episodes (in one transaction). It uses the library of its model (the task's without one), and
-runs episodes in this process or a pool of spawned ones (``server.jobs.pool.JobExecutor``).
+runs episodes on the executor of ``server.jobs.executor`` (this process, spawned ones or Ray), which its
+cancellation stops.
 """
 
 from __future__ import annotations
@@ -13,8 +14,8 @@ from sqlalchemy.orm import Session
 
 from db.models import EvaluationEpisode, EvaluationRun, Job, JobStatus, TrainedModel
 from server.jobs.common import JobError, job_library, qmodel_json, trained_model
+from server.jobs.executor import job_executor, job_workers
 from server.jobs.params import EvaluateParams
-from server.jobs.pool import JobExecutor, cpu_count
 from server.jobs.progress import ProgressReporter
 
 if TYPE_CHECKING:
@@ -72,7 +73,7 @@ def evaluate(params: dict[str, Any], progress: ProgressReporter) -> dict[str, An
         raise JobError(f"the {states_name} state set of {p.task} is empty")
     spec = PolicySpec(p.policy, str(lib.path), model_json if p.policy != "nn" else None, width=p.width,
                       depth=p.depth)
-    workers = min(p.workers or cpu_count(), len(states))
+    workers = job_workers(p.workers, len(states))
     wins = [0, 0]
 
     def episode_done(result: EpisodeResult) -> None:
@@ -80,10 +81,10 @@ def evaluate(params: dict[str, Any], progress: ProgressReporter) -> dict[str, An
         wins[1] += 1
         progress(wins[1] / len(states), f"{wins[1]}/{len(states)} episodes, {wins[0]} succeeded")
 
-    progress(0.0, f"{spec.label} on {len(states)} {states_name} states ({workers} processes)")
-    result = run_evaluation(spec, states, config=EpisodeConfig.for_task(p.task),
-                            executor=JobExecutor(progress, workers), progress=episode_done,
-                            states_name=states_name)
+    with job_executor(workers) as executor:
+        progress(0.0, f"{spec.label} on {len(states)} {states_name} states ({executor.workers} processes)")
+        result = run_evaluation(spec, states, config=EpisodeConfig.for_task(p.task), executor=executor,
+                                progress=episode_done, states_name=states_name, check=progress.check_cancelled)
     summary = result.summary
     low, high = summary.interval
     successes = [e.n_actions for e in result.episodes if e.success]

@@ -5,8 +5,8 @@
 - ``auto_label`` (``server.jobs.auto_label_job``): oracle executions -> labels.
 
 Their parameters are in ``server.jobs.params``; what they share in ``server.jobs.common`` (errors, the
-library a job uses: ``server.labeling.libraries.resolve_library``); work in process pools, with
-cancellation, in ``server.jobs.pool``. Each runs in its own spawned job process
+library a job uses: ``server.labeling.libraries.resolve_library``); their simulations run on the
+``core.parallel`` executor of ``server.jobs.executor`` (``KNOTLAB_EXECUTOR``), which cancellation stops. Each runs in its own spawned job process
 (``server.jobs.runner``), which knows only the database, and commits its work in its own transactions.
 The simulator (pybullet) and the QP solver (cvxpy) are imported inside the job functions; importing
 these modules costs what the labeling app imports anyway (numba's registration kernels, through

@@ -1,8 +1,10 @@
 """Candidate simulations in a pool of spawned worker processes, results written as each finishes.
 
 Design:
-- One ``ProcessPoolExecutor`` (``spawn``: the server process runs numba/OpenMP registrations and
-  must not fork) with ``workers`` processes, created in the app lifespan.
+- One ``core.parallel`` executor with ``workers`` workers, created in the app lifespan: a local
+  pool of spawned processes (the server process runs numba/OpenMP registrations and must not
+  fork) or Ray (``KNOTLAB_EXECUTOR=ray``). A worker that dies is replaced and its simulation run
+  once more by the executor; stopping kills the workers at once (a simulation takes seconds).
 - The service keeps its own queue and hands the pool at most ``workers`` jobs at a time, so a
   candidate is marked ``running`` exactly when a process takes it (the pool's own queue would hide
   that) and queued work of a step that stopped being current can be dropped (``drop_step``).
@@ -28,19 +30,19 @@ import hashlib
 import heapq
 import itertools
 import logging
-import multiprocessing
 import queue
 import threading
 import traceback
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session, sessionmaker
 
 from core.benchmark.mdp import MDPParams
+from core.parallel.executor import Executor, make_executor
 from db.base import utcnow
 from db.models import Candidate, CandidateStatus, Step
 from db.session import execute_update
@@ -49,7 +51,7 @@ from server.labeling.sim_worker import SimJob, SimOutput
 
 log = logging.getLogger(__name__)
 
-_SPAWN = multiprocessing.get_context("spawn")
+SimExecutorKind = Literal["local", "ray"]  # core.parallel.executor kinds that can serve submissions
 
 
 def state_digest(state: np.ndarray) -> str:
@@ -65,7 +67,6 @@ class SimRequest:
     segment_name: str = field(compare=False)
     state_sha: str = field(compare=False)
     job: SimJob = field(compare=False, repr=False)
-    attempts: int = field(default=0, compare=False)
 
     @property
     def key(self) -> tuple[int, str]:
@@ -117,13 +118,16 @@ def reset_running(session_factory: sessionmaker[Session]) -> int:
 
 class SimulationService:
     def __init__(
-        self, session_factory: sessionmaker[Session], *, workers: int, max_frames: int, listener: Listener | None = None
+        self, session_factory: sessionmaker[Session], *, workers: int, max_frames: int,
+        listener: Listener | None = None, executor: SimExecutorKind = "local", ray_address: str | None = None,
     ) -> None:
         self.session_factory = session_factory
         self.workers = workers
         self.max_frames = max_frames
         self.listener = listener
-        self._pool: cf.ProcessPoolExecutor | None = None
+        self.executor_kind = executor
+        self.ray_address = ray_address
+        self._pool: Executor | None = None
         self._lock = threading.Lock()
         self._queue: list[SimRequest] = []
         self._known: set[tuple[int, str]] = set()  # (candidate id, state digest) queued or in flight
@@ -134,17 +138,13 @@ class SimulationService:
         self._writer: threading.Thread | None = None
         self._seq = itertools.count()
         self._stopping = False
-        self._pool_broken = False
 
     # -- lifecycle --------------------------------------------------------------------------------
 
-    def _new_pool(self) -> cf.ProcessPoolExecutor:
-        from core.parallel.worker_guard import exit_with_parent  # a killed server leaves no simulating orphans
-
-        return cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=_SPAWN, initializer=exit_with_parent)
-
     def start(self) -> None:
-        self._pool = self._new_pool()
+        # never serial: a submission must not run in the thread that queues it
+        self._pool = make_executor(kind=self.executor_kind, workers=self.workers, ray_address=self.ray_address,
+                                   single_process_serial=False)
         self._writer = threading.Thread(target=self._write_loop, name="candidate-writer", daemon=True)
         self._writer.start()
 
@@ -183,12 +183,7 @@ class SimulationService:
             running = [request.candidate_id for request in self._in_flight.values()]
         pool, self._pool = self._pool, None
         if pool is not None:
-            processes = list((getattr(pool, "_processes", None) or {}).values())
-            pool.shutdown(wait=False, cancel_futures=True)
-            for process in processes:  # a simulation takes seconds: do not wait for it
-                process.terminate()
-            for process in processes:
-                process.join(5)
+            pool.close()  # a simulation takes seconds: its worker is killed, not waited for
         self._results.put(None)
         if self._writer is not None:
             self._writer.join(10)
@@ -265,19 +260,9 @@ class SimulationService:
         with self._lock:
             return (candidate_id, state_sha) in self._known
 
-    def _replace_broken_pool(self) -> None:
-        # A worker died (killed, crashed in native code): the pool refuses all work from then on.
-        old, self._pool = self._pool, self._new_pool()
-        self._pool_broken = False
-        if old is not None:
-            old.shutdown(wait=False, cancel_futures=True)
-        log.warning("a candidate-simulation process died; started a new pool")
-
     def _fill(self) -> None:
         started: list[SimRequest] = []
         with self._lock:
-            if self._pool_broken and not self._stopping and not self._in_flight:
-                self._replace_broken_pool()
             busy = len(self._in_flight) + (self._background_running is not None)
             while self._queue and busy < self.workers and self._pool is not None:
                 request = heapq.heappop(self._queue)
@@ -286,7 +271,7 @@ class SimulationService:
                     continue
                 try:
                     future = self._pool.submit(sim_worker.simulate, request.job)
-                except RuntimeError:  # the pool is shutting down
+                except RuntimeError:  # the executor is closed
                     self._known.discard(request.key)
                     break
                 self._in_flight[future] = request
@@ -309,7 +294,7 @@ class SimulationService:
                 continue  # cancelled while queued
             try:
                 future = self._pool.submit(job.func, *job.args)
-            except RuntimeError as error:  # the pool is shutting down
+            except RuntimeError as error:  # the executor is closed
                 job.result.set_exception(error)
                 return
             self._background_running = job
@@ -319,8 +304,6 @@ class SimulationService:
         error = cf.CancelledError() if future.cancelled() else future.exception()
         with self._lock:
             self._background_running = None
-            if isinstance(error, cf.process.BrokenProcessPool) and not self._stopping:
-                self._pool_broken = True
         if job.result.done():  # failed by stop()
             return
         if error is not None:
@@ -340,13 +323,6 @@ class SimulationService:
             )
             session.commit()
         return n == 1
-
-    def _reset_to_pending(self, request: SimRequest) -> None:
-        with self.session_factory() as session:
-            execute_update(session, update(Candidate).where(Candidate.id == request.candidate_id,
-                                                            Candidate.sim_status == CandidateStatus.RUNNING)
-                           .values(sim_status=CandidateStatus.PENDING))
-            session.commit()
 
     def _notify(self, request: SimRequest) -> None:
         if self.listener is not None:
@@ -368,24 +344,10 @@ class SimulationService:
                 if not self._stopping:
                     self._fill()
                 continue
-            broken = not future.cancelled() and isinstance(future.exception(), cf.process.BrokenProcessPool)
             with self._lock:
                 self._in_flight.pop(future, None)
                 stopping = self._stopping
-                if broken and not stopping:
-                    self._pool_broken = True
-                if broken and not stopping and request.attempts == 0:
-                    # Not this candidate's fault, most likely: run it once more in the new pool.
-                    request.attempts += 1
-                    heapq.heappush(self._queue, request)
-                    self._reset_to_pending(request)
-                    broken_retry = True
-                else:
-                    self._known.discard(request.key)
-                    broken_retry = False
-            if broken_retry:
-                self._fill()
-                continue
+                self._known.discard(request.key)
             if not stopping and not future.cancelled():
                 try:
                     self._write(request, future)
