@@ -6,8 +6,9 @@
 
 Their parameters are in ``server.jobs.params``; what they share in ``server.jobs.common`` (errors, the
 library a job uses: ``server.labeling.libraries.resolve_library``); their simulations run on the
-``core.parallel`` executor of ``server.jobs.executor`` (``KNOTLAB_EXECUTOR``), which cancellation stops. Each runs in its own spawned job process
-(``server.jobs.runner``), which knows only the database, and commits its work in its own transactions.
+``core.parallel`` executor of ``server.jobs.executor`` (``KNOTLAB_EXECUTOR``), which cancellation
+stops. Each runs in its own spawned job process (``server.jobs.runner``), which knows only the
+database, and commits its work in its own transactions.
 The simulator (pybullet) and the QP solver (cvxpy) are imported inside the job functions; importing
 these modules costs what the labeling app imports anyway (numba's registration kernels, through
 ``core.learning.features``, the truth of the feature-set names).
