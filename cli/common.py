@@ -11,9 +11,13 @@ from __future__ import annotations
 import argparse
 import os
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from cli.main import CliError
+from core.parallel.executor import EXECUTOR_KINDS
+
+if TYPE_CHECKING:
+    from core.parallel.executor import Executor, ExecutorKind
 
 
 def add_task_list_options(p: argparse.ArgumentParser) -> None:
@@ -22,6 +26,16 @@ def add_task_list_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--library", help="library HDF5 (only with one --task)")
     p.add_argument("--runs-dir", default="runs")
     p.add_argument("--workers", type=int)
+    add_executor_options(p)
+
+
+def add_executor_options(p: argparse.ArgumentParser) -> None:
+    """Where simulations run (``core.parallel``): ``--executor`` and ``--ray-address``."""
+    p.add_argument("--executor", choices=EXECUTOR_KINDS, default="local",
+                   help="local: --workers spawned processes (default); serial: this process; ray: a Ray "
+                        "cluster (--ray-address) or a local Ray (needs pip install -e '.[ray]')")
+    p.add_argument("--ray-address", help="Ray cluster to join (e.g. auto, HOST:6379, ray://HOST:10001; "
+                                         "default: start a local Ray); with --executor ray")
 
 
 def add_options(p: argparse.ArgumentParser, *, task_required: bool = True) -> None:
@@ -76,3 +90,21 @@ def model_file_name(feature_set: str, C: float, D: float, subset: str = "") -> s
 
 def workers(args: argparse.Namespace) -> int:
     return int(args.workers) if getattr(args, "workers", None) else (os.cpu_count() or 1)
+
+
+def open_executor(args: argparse.Namespace) -> Executor:
+    """The executor of ``--executor`` / ``--ray-address`` with ``--workers`` (ray: default the cluster's
+    CPUs); close it (``with``) when done."""
+    from core.parallel.executor import ExecutorUnavailable, make_executor
+
+    kind: ExecutorKind = args.executor if getattr(args, "executor", None) else "local"
+    address = getattr(args, "ray_address", None)
+    n = getattr(args, "workers", None)
+    if n is not None and n < 1:
+        raise CliError("--workers must be >= 1")
+    try:
+        return make_executor(kind=kind, workers=n if kind == "ray" else workers(args), ray_address=address)
+    except ExecutorUnavailable as error:
+        raise CliError(str(error)) from None
+    except ValueError as error:
+        raise CliError(f"--executor {kind}: {error}") from None

@@ -6,11 +6,14 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from cli import common
 from cli.main import CliError
 from cli.train import train_model_file
+
+if TYPE_CHECKING:
+    from core.parallel.executor import Executor
 
 
 def resolve_states(task: str, which: str, n: int | None, library_path: str) -> tuple[list[Any], list[int], str]:
@@ -59,19 +62,13 @@ def evaluation_key(task: str, kind: str, library_path: str, model_path: str | No
 
 
 def evaluate_to_file(task: str, kind: str, library_path: str, model_path: str | None, states: list[Any],
-                     indices: list[int], states_name: str, out: Path, *, width: int, depth: int, workers: int) -> Any:
-    """Evaluate a policy (``kind``; ``model_path`` unless nn) from ``states``; write the results, with their
-    ``evaluation_key`` and the git revision, to ``out``."""
+                     indices: list[int], states_name: str, out: Path, *, width: int, depth: int,
+                     executor: Executor) -> Any:
+    """Evaluate a policy (``kind``; ``model_path`` unless nn) from ``states`` on ``executor``; write the
+    results, with their ``evaluation_key`` and the git revision, to ``out``."""
     import dataclasses
 
-    from core.benchmark.evaluate import (
-        EpisodeConfig,
-        LocalProcessExecutor,
-        PolicySpec,
-        SerialExecutor,
-        evaluate,
-        write_result,
-    )
+    from core.benchmark.evaluate import EpisodeConfig, PolicySpec, evaluate, write_result
     from core.provenance import git_revision
 
     model_json = None
@@ -84,7 +81,6 @@ def evaluate_to_file(task: str, kind: str, library_path: str, model_path: str | 
     # keyed by the code and files as they are when the episodes start (edits during a run must not relabel it)
     key = evaluation_key(task, kind, library_path, model_path, states_name, width=width, depth=depth)
     spec = PolicySpec(kind, library_path, model_json, width=width, depth=depth)  # type: ignore[arg-type]
-    executor = SerialExecutor() if workers <= 1 else LocalProcessExecutor(workers)
     bar = common.progress_bar(len(states), f"{spec.label} {task} {states_name}", "episode")
     wins = [0]
 
@@ -111,8 +107,9 @@ def run_eval(args: argparse.Namespace) -> int:
     task = common.task_spec(args.task).name
     library = common.library_path(args)
     states, indices, name = resolve_states(task, args.states, args.n, library)
-    evaluate_to_file(task, args.policy, library, args.model, states, indices, name, Path(args.json),
-              width=args.width, depth=args.depth, workers=common.workers(args))
+    with common.open_executor(args) as executor:
+        evaluate_to_file(task, args.policy, library, args.model, states, indices, name, Path(args.json),
+                         width=args.width, depth=args.depth, executor=executor)
     return 0
 
 
@@ -123,10 +120,8 @@ def _grid(text: str) -> list[float]:
         raise CliError(f"bad grid {text!r}: comma-separated numbers expected") from None
 
 
-def run_tune(args: argparse.Namespace) -> int:
-    task = common.task_spec(args.task).name
-    library = common.library_path(args)
-    states, indices, _ = resolve_states(task, "holdout", args.n, library)  # never the evaluation split
+def _tune_grid(args: argparse.Namespace, task: str, library: str, states: list[Any], indices: list[int],
+               executor: Executor) -> list[dict[str, Any]]:
     rows = []
     for C in _grid(args.C_grid):
         for D in _grid(args.D_grid):
@@ -136,8 +131,17 @@ def run_tune(args: argparse.Namespace) -> int:
             label = args.policy if args.policy != "lookahead" else f"lookahead_w{args.width}_d{args.depth}"
             out = common.run_dir(args) / "tune" / f"{label}_{model.stem}_holdout{len(states)}.json"
             result = evaluate_to_file(task, args.policy, library, str(model), states, indices, "holdout", out,
-                               width=args.width, depth=args.depth, workers=common.workers(args))
+                                      width=args.width, depth=args.depth, executor=executor)
             rows.append({"C": C, "D": D, "model": str(model), "result": str(out), **result.summary.to_dict()})
+    return rows
+
+
+def run_tune(args: argparse.Namespace) -> int:
+    task = common.task_spec(args.task).name
+    library = common.library_path(args)
+    states, indices, _ = resolve_states(task, "holdout", args.n, library)  # never the evaluation split
+    with common.open_executor(args) as executor:
+        rows = _tune_grid(args, task, library, states, indices, executor)
     best = max(rows, key=lambda r: (r["rate"], -abs(r["C"] - 100), -r["D"]))  # ties: near paper's C, smaller D
     label = args.policy if args.policy != "lookahead" else f"lookahead_w{args.width}_d{args.depth}"
     out = Path(args.out) if args.out else common.run_dir(args) / f"tune_{label}_{args.features}.json"
@@ -160,6 +164,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--states", default="eval", help="eval, holdout or seed:S")
     p.add_argument("--n", type=int, help="first N states only")
     p.add_argument("--json", required=True, help="where to write the per-episode results")
+    common.add_executor_options(p)
     p.set_defaults(func=run_eval)
 
     p = subparsers.add_parser("tune", help="choose C and D on the holdout split")
@@ -173,4 +178,5 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--labels")
     p.add_argument("--n", type=int, help="first N holdout states only")
     p.add_argument("--out")
+    common.add_executor_options(p)
     p.set_defaults(func=run_tune)

@@ -106,21 +106,23 @@ def run_label(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     config = EpisodeConfig.for_task(task.name)
+    executor = common.open_executor(args)
     try:
         if args.labeler == "expert":
             from core.learning.oracle_bootstrap import label_bootstrapped
 
             label_bootstrapped(library, config, n=args.n, every=args.rounds or args.n, seed=seed, params=expert,
-                               kept=kept, n_workers=common.workers(args), on_round=next_round, on_result=done)
+                               kept=kept, executor=executor, on_round=next_round, on_result=done)
         elif args.bootstrap:
             from core.learning.oracle_bootstrap import label_bootstrapped
 
             label_bootstrapped(library, config, n=args.n, every=args.bootstrap, seed=seed, params=params, kept=kept,
-                               n_workers=common.workers(args), on_round=next_round, on_result=done)
+                               executor=executor, on_round=next_round, on_result=done)
         else:
-            label_many(library, config, n=args.n, seed=seed, params=params, n_workers=common.workers(args),
-                       skip=done_ids, on_result=done)
+            label_many(library, config, n=args.n, seed=seed, params=params, executor=executor, skip=done_ids,
+                       on_result=done)
     finally:
+        executor.close()
         bar.close()
     wall = time.perf_counter() - t0
     new = labelled()
@@ -133,7 +135,7 @@ def run_label(args: argparse.Namespace) -> int:
     print(f"wrote {out}: {found}/{len(results)} new executions reached the knot ({n_steps} labelled steps, "
           f"{len(new.all_failures)} failure states in file){resumed}; {sims} simulations in {wall:.0f} s "
           f"({sims / max(wall, 1e-9):.2f} sim/s, {wall / max(len(results), 1):.1f} s per execution, "
-          f"{common.workers(args)} workers)")
+          f"{executor.workers} workers)")
     return 0
 
 
@@ -253,4 +255,5 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="label in rounds of K executions, each guided by a bias_cost model trained on the "
                         "rounds before (core/learning/oracle_bootstrap.py; 0: no rounds; default: the task's, "
                         "figure_eight 30)")
+    common.add_executor_options(p)
     p.set_defaults(func=run_label)

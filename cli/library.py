@@ -6,6 +6,7 @@ import argparse
 import time
 from pathlib import Path
 
+from cli import common
 from cli.main import CliError
 
 
@@ -19,6 +20,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     build.add_argument("--workers", type=int, default=2)
     build.add_argument("--demos", type=int, default=None, help="number of demonstrations (default: the task's)")
     build.add_argument("--recoveries", type=int, default=None, help="number of recoveries (default: the task's)")
+    common.add_executor_options(build)
     build.set_defaults(func=_build)
     info = sub.add_parser("info", help="segments per step, sizes and provenance of a library file")
     info.add_argument("file", type=Path)
@@ -44,7 +46,8 @@ def _build(args: argparse.Namespace) -> int:
         raise CliError("--demos must be >= 1 and --recoveries >= 0")
     t0 = time.perf_counter()
     report = BuildReport()
-    library = build_library(args.task, args.seed, spec=spec, workers=args.workers, report=report)
+    with common.open_executor(args) as executor:
+        library = build_library(args.task, args.seed, spec=spec, report=report, executor=executor)
     write_library(library, args.out)
     print(f"wrote {args.out}: {len(library)} segments in {time.perf_counter() - t0:.0f} s; "
           f"{spec.n_demos} demonstrations from {report.demo_attempts} attempts (failures {report.demo_failures}); "

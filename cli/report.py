@@ -16,13 +16,16 @@ import shlex
 from collections.abc import Callable, Sequence
 from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from cli import common
 from cli.evaluate import evaluate_to_file, evaluation_key, resolve_states
 from cli.main import CliError
 from cli.report_plots import plot_tables
 from cli.train import train_model_file
+
+if TYPE_CHECKING:
+    from core.parallel.executor import Executor
 
 PAPER = {  # Table I and II of the paper, for side-by-side reference only
     "overhand": {"nn": 70, "reactive": 82, "reactive_ee": 80, "lookahead_w2_d5": 87, "lookahead_w3_d3": 88,
@@ -52,6 +55,11 @@ def _tuned(run_dir: Path, row: str, feature_set: str) -> tuple[float, float, boo
 
 
 def run_report(args: argparse.Namespace) -> int:
+    with common.open_executor(args) as executor:  # one for all evaluations (a Ray starts once)
+        return _report(args, executor)
+
+
+def _report(args: argparse.Namespace, executor: Executor) -> int:
     from core.benchmark.tasks import EVAL_SEED
     from core.learning.labels import read_labels
     from core.learning.training import subsets
@@ -100,7 +108,7 @@ def run_report(args: argparse.Namespace) -> int:
             out = eval_path(run_dir, row, model, n)
             key = evaluation_key(task, kind, library, model, "eval", width=width, depth=depth)
             cached_evaluation(out, states, indices, partial(evaluate_to_file, task, kind, library, model, width=width,
-                                                             depth=depth, workers=common.workers(ns)), key=key)
+                                                             depth=depth, executor=executor), key=key)
             table1[task][row] = json.loads(out.read_text())
         if args.table2:
             n_runs = len(labels.runs)
@@ -120,7 +128,7 @@ def run_report(args: argparse.Namespace) -> int:
                     key = evaluation_key(task, "reactive", library, str(model_path), "eval", width=0, depth=0)
                     cached_evaluation(out, states, indices, partial(evaluate_to_file, task, "reactive", library,
                                                                      str(model_path), width=0, depth=0,
-                                                                     workers=common.workers(ns)), key=key)
+                                                                     executor=executor), key=key)
                     cells.append(json.loads(out.read_text()))
                 table2[task][str(size)] = cells
             if "reactive" in table1[task]:

@@ -17,13 +17,16 @@ import shlex
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from cli import common
 from cli.evaluate import evaluate_to_file, evaluation_key, resolve_states
 from cli.main import CliError
 from cli.report import cached_evaluation, states_tag, trained_on
 from cli.train import train_model_file
+
+if TYPE_CHECKING:
+    from core.parallel.executor import Executor
 
 
 @dataclass(frozen=True)
@@ -89,7 +92,8 @@ def run_study(args: argparse.Namespace) -> int:
             check_feature_set(fs)
         except ValueError as error:
             raise CliError(f"--features: {error}") from None
-    sections = [study_task(argparse.Namespace(**{**vars(args), "task": task})) for task in tasks]
+    with common.open_executor(args) as executor:  # one for all evaluations (a Ray starts once)
+        sections = [study_task(argparse.Namespace(**{**vars(args), "task": task}), executor) for task in tasks]
     command = "knotlab " + " ".join(shlex.quote(a) for a in getattr(args, "argv", []))
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -109,7 +113,7 @@ class TaskStudy:
     notes: list[str]
 
 
-def study_task(args: argparse.Namespace) -> TaskStudy:
+def study_task(args: argparse.Namespace, executor: Executor) -> TaskStudy:
     """Train and evaluate every row of one task (cached), and nearest neighbour on the same states."""
     from core.learning.labels import read_labels
     from core.learning.training import subsets
@@ -128,7 +132,7 @@ def study_task(args: argparse.Namespace) -> TaskStudy:
         key = evaluation_key(task, kind, library, model, states_name, width=0, depth=0)
         cached_evaluation(episodes_path(stem), states, indices,
                           partial(evaluate_to_file, task, kind, library, model, width=0, depth=0,
-                                  workers=common.workers(args)), key=key, states_name=states_name)
+                                  executor=executor), key=key, states_name=states_name)
         return json.loads(episodes_path(stem).read_text())
 
     study = TaskStudy(task, states_name, evaluate("nn", None, "nn"), [], [])
