@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Re-resolves the dependencies: installs knotlab (and, for the test lock, its test extras) into fresh
 # throw-away venvs from pyproject.toml's ranges and writes the exact versions pip chose to
-# requirements.lock (runtime) and requirements-test.lock (runtime + test tools). scripts/setup.sh
+# requirements.lock (runtime) and requirements-test.lock (runtime + test tools + the ray extra). scripts/setup.sh
 # installs from these files, so every machine gets what CI tested. Commit both files.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -18,4 +18,4 @@ lock() {  # lock OUT EXTRAS
   echo "wrote $1 ($(grep -vc '^#' "$1") packages)"
 }
 lock requirements.lock ""
-lock requirements-test.lock "[test]"
+lock requirements-test.lock "[test,ray]"  # CI runs the Ray tests; the default install gets no Ray

@@ -12,7 +12,7 @@ want_test=0
 .venv/bin/python -m pip install -q --upgrade pip >/dev/null
 if (( want_test )); then
   .venv/bin/python -m pip install -q -r requirements-test.lock
-  .venv/bin/python -m pip install -q --no-deps -e '.[test]'
+  .venv/bin/python -m pip install -q --no-deps -e '.[test,ray]'  # the lock has Ray: CI runs its tests
   if [[ ! -x /usr/bin/chromium ]]; then
     echo "installing Debian's chromium for the browser tests"
     apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null

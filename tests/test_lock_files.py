@@ -25,7 +25,8 @@ def _lock(name: str) -> dict[str, str]:
 
 def _requirements(*, test: bool) -> list[Requirement]:
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
-    names = project["dependencies"] + (project["optional-dependencies"]["test"] if test else [])
+    extras = project["optional-dependencies"]
+    names = project["dependencies"] + (extras["test"] + extras["ray"] if test else [])  # CI runs the Ray tests
     return [Requirement(r) for r in names]
 
 
@@ -36,6 +37,10 @@ def test_lock_pins_every_dependency_within_its_range(lock: str, test: bool) -> N
         name = canonicalize_name(req.name)
         assert name in pins, f"{lock} does not pin {req.name}: run scripts/lock.sh"
         assert req.specifier.contains(pins[name], prereleases=True), f"{lock}: {req.name}=={pins[name]} not in {req}"
+
+
+def test_the_default_install_gets_no_ray() -> None:
+    assert "ray" not in _lock("requirements.lock") and "ray" in _lock("requirements-test.lock")
 
 
 def test_runtime_lock_agrees_with_the_test_lock() -> None:
