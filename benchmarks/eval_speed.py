@@ -21,9 +21,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def main() -> None:
-    from core.benchmark.evaluate import EpisodeConfig, PolicySpec, SerialExecutor, evaluate
+    from core.benchmark.evaluate import EpisodeConfig, PolicySpec, evaluate
     from core.benchmark.tasks import get_task, load_states
     from core.datasets import data_path
+    from core.parallel.serial import SerialExecutor
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--task", default="overhand")

@@ -7,6 +7,6 @@
   knot, the pull test's, which decides ``Outcome.reached``).
 - ``policies``: ``NearestNeighbour``, ``Reactive`` and ``Lookahead`` behind one ``Policy`` interface.
 - ``evaluate``: episodes of a policy from start states (``run_episode``, ``EpisodeConfig``,
-  ``PolicySpec``) and the executors that run them.
+  ``PolicySpec``), run on any ``core.parallel`` executor (``run_episodes``, ``EpisodeRunner``).
 - ``stats``: success rates with Wilson intervals and paired comparisons.
 """

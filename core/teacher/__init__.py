@@ -1,7 +1,8 @@
 """Scripted teachers: one knot script per task (``core.teacher.base`` defines the interface).
 
 ``get_script("overhand")`` returns the overhand script; scripts are imported lazily so that a task's
-script module is loaded only when used.
+script module is loaded only when used. ``core.teacher.library.build_library`` generates a task's
+library from a seed, its attempts on a ``core.parallel`` executor (the result does not depend on it).
 """
 
 from __future__ import annotations

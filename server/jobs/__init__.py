@@ -1,4 +1,5 @@
-"""Background jobs: persisted in the ``jobs`` table, run by ``JobWorker`` in spawned processes.
+"""Background jobs: persisted in the ``jobs`` table, run by ``JobWorker`` in spawned processes; the
+learning kinds (``kinds``) simulate on the ``core.parallel`` executor of ``executor`` (``KNOTLAB_EXECUTOR``).
 
 Public API for code that provides job kinds: ``register_job_kind``, ``ProgressReporter``,
 ``JobCancelled`` (this package imports no web framework, so job processes start light).
