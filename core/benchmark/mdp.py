@@ -25,10 +25,10 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
-from core.parallel.executor import checkpoint
 from core.demos.library import Segment
 from core.demos.trajectory import BimanualTrajectory
 from core.knots import KnotType, analyze
+from core.parallel.executor import checkpoint
 from core.registration.registrar import EXACT, RegistrationParams, register
 from core.registration.transfer import TransferParams, transfer_trajectory
 from core.sim.cloud import observe_rope

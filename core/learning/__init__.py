@@ -6,5 +6,6 @@
 - ``labels``: labelled executions independent of the database and the labels HDF5 file
   (``LabelSet``, ``read_labels``, ``write_labels``).
 - ``oracle``: the automatic expert that labels executions with the true simulator (``Oracle``,
-  ``label_many`` on a ``core.parallel`` executor, a ``Labeller`` per worker); ``oracle_bootstrap``: labelling in rounds guided by a model of the rounds before.
+  ``label_many`` on a ``core.parallel`` executor, a ``Labeller`` per worker); ``oracle_bootstrap``:
+  labelling in rounds guided by a model of the rounds before.
 """
