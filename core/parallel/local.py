@@ -143,7 +143,9 @@ class LocalExecutor:
                 return
             self._closed = True
             thread = self._thread
-        if thread is None:
+        if thread is None:  # never used: no workers, no dispatcher
+            self._wake_r.close()
+            self._wake_w.close()
             return
         self._wake()
         thread.join()
