@@ -14,7 +14,6 @@ that flips under 0.2 mm will also flip between machines.
 from __future__ import annotations
 
 import argparse
-import multiprocessing as mp
 import sys
 import time
 from collections import defaultdict
@@ -83,8 +82,10 @@ def main() -> None:
     jobs: list[Job] = [(args.task, s, args.copies, args.sigma_mm / 1000.0, args.seed) for s in range(args.states)]
     t0 = time.perf_counter()
     per_step: dict[int, list[int]] = defaultdict(lambda: [0, 0, 0])  # runs, class changes, crossing changes
-    with mp.get_context("spawn").Pool(args.workers) as pool:
-        for result in tqdm(pool.imap_unordered(_one_state, jobs), total=len(jobs), desc="states"):
+    from core.parallel.executor import make_executor
+
+    with make_executor(kind="local", workers=args.workers) as executor:
+        for _, result in tqdm(executor.map(_one_state, jobs), total=len(jobs), desc="states"):
             for t, changed, crossings in result:
                 row = per_step[t]
                 row[0] += args.copies

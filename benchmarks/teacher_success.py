@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import multiprocessing as mp
 import sys
 import time
 from pathlib import Path
@@ -51,8 +50,10 @@ def main() -> None:
 
     jobs = [(args.task, args.seed, s, args.nominal) for s in range(args.n)]
     t0 = time.perf_counter()
-    with mp.get_context("spawn").Pool(args.workers) as pool:
-        results = sorted(pool.imap_unordered(_one, jobs), key=lambda r: r[0])
+    from core.parallel.executor import make_executor
+
+    with make_executor(kind="local", workers=args.workers) as executor:
+        results = sorted((r for _, r in executor.map(_one, jobs)), key=lambda r: r[0])
     wall = time.perf_counter() - t0
     ok = sum(r[1] for r in results)
     causes = collections.Counter(r[2].split(" (")[0] for r in results if r[2])
