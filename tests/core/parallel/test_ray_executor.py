@@ -14,7 +14,7 @@ from core.demos.library import DemoLibrary
 from core.parallel.executor import WorkerSetup
 from core.parallel.local import LocalExecutor
 from core.parallel.serial import SerialExecutor
-from tests.core.parallel.tasks import offset_state, pid_then_sleep
+from tests.core.parallel.tasks import fail, offset_state, pid_then_sleep
 from tests.core.parallel.test_executors import _alive, kill_when_started
 from tests.core.tiny_library import shifted, start_of, tiny_library  # noqa: F401
 
@@ -81,3 +81,12 @@ def test_a_failing_check_kills_the_maps_ray_workers(ray_executor: object, tmp_pa
     while any(_alive(p) for p in pids) and time.monotonic() < deadline:
         time.sleep(0.2)
     assert pids and not any(_alive(p) for p in pids) and time.monotonic() - t0 < 60
+
+
+def test_ray_submissions_return_raise_and_cancel(ray_executor: object) -> None:
+    """``submit`` (the candidate simulation's way in): results, the task's own exception, cancellation."""
+    assert ray_executor.submit(pow, 2, 5).result(timeout=120) == 32  # type: ignore[attr-defined]
+    with pytest.raises(ValueError, match="bad item 7"):
+        ray_executor.submit(fail, 7).result(timeout=120)  # type: ignore[attr-defined]
+    busy = ray_executor.submit(time.sleep, 60)  # type: ignore[attr-defined]
+    assert busy.cancel() and busy.cancelled()
