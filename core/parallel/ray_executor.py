@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import os
+import threading
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
@@ -109,11 +110,21 @@ class RayExecutor:
         self.workers = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
         self._host = ray.remote(num_cpus=1, max_restarts=1, max_task_retries=1)(_Host)
         self._task = ray.remote(num_cpus=1, max_retries=1)(_call)
+        self._lock = threading.Lock()
+        self._submitted: set[_RayFuture] = set()  # not finished yet: cancelled by close
 
     # -- the interface ----------------------------------------------------------------------------
 
     def submit(self, fn: Callable[..., Any], /, *args: Any) -> cf.Future[Any]:
-        return _RayFuture(self._ray, self._task.remote(fn, args))
+        future = _RayFuture(self._ray, self._task.remote(fn, args))
+        with self._lock:
+            self._submitted.add(future)
+        future.add_done_callback(self._forget)
+        return future
+
+    def _forget(self, future: cf.Future[Any]) -> None:
+        with self._lock:
+            self._submitted.discard(future)
 
     def map(self, fn: Callable[..., Any], items: Iterable[Any], *, setup: WorkerSetup | None = None,
             check: Check | None = None, order: Order = "completion") -> Iterator[tuple[int, Any]]:
@@ -121,6 +132,11 @@ class RayExecutor:
         return in_input_order(pairs) if order == "input" else pairs
 
     def close(self) -> None:
+        """Cancel unfinished submissions (on a cluster too); shut down a Ray this executor started."""
+        with self._lock:
+            unfinished, self._submitted = list(self._submitted), set()
+        for future in unfinished:
+            future.cancel()
         if self._owns and self._ray.is_initialized():
             self._ray.shutdown()
         self._owns = False

@@ -137,6 +137,22 @@ def test_a_failing_check_stops_the_running_workers_at_once(tmp_path: Path) -> No
         assert local.submit(pow, 2, 3).result(timeout=30) == 8  # and the executor goes on with new workers
 
 
+def test_close_kills_running_submissions_at_once(tmp_path: Path) -> None:
+    """What the labeling page's stop needs: a running simulation is not waited for."""
+    local = LocalExecutor(workers=1)
+    running = local.submit(pid_then_sleep, offset_state(0), (0, str(tmp_path), 60.0))
+    queued = local.submit(pow, 2, 2)
+    pid = int(_wait_for_pids_of(tmp_path, 0))
+    t0 = time.monotonic()
+    local.close()
+    assert time.monotonic() - t0 < 10 and not _alive(pid)
+    with pytest.raises(cf.CancelledError):
+        running.result(timeout=1)
+    assert queued.cancelled()
+    with pytest.raises(RuntimeError, match="closed"):
+        local.submit(pow, 2, 2)
+
+
 def test_serial_checkpoints_call_the_maps_check() -> None:
     calls: list[int] = []
     checkpoint()  # no map: nothing to call

@@ -15,7 +15,7 @@ from core.parallel.executor import WorkerSetup
 from core.parallel.local import LocalExecutor
 from core.parallel.serial import SerialExecutor
 from tests.core.parallel.tasks import fail, offset_state, pid_then_sleep
-from tests.core.parallel.test_executors import _alive, kill_when_started
+from tests.core.parallel.test_executors import _alive, _wait_for_pids_of, kill_when_started
 from tests.core.tiny_library import shifted, start_of, tiny_library  # noqa: F401
 
 pytestmark = pytest.mark.slow
@@ -90,3 +90,15 @@ def test_ray_submissions_return_raise_and_cancel(ray_executor: object) -> None:
         ray_executor.submit(fail, 7).result(timeout=120)  # type: ignore[attr-defined]
     busy = ray_executor.submit(time.sleep, 60)  # type: ignore[attr-defined]
     assert busy.cancel() and busy.cancelled()
+
+
+def test_closing_cancels_unfinished_ray_submissions(ray_executor: object, tmp_path: Path) -> None:
+    """The labeling page's stop on a cluster: its running simulations do not go on (Ray is left running)."""
+    running = ray_executor.submit(pid_then_sleep, offset_state(0), (0, str(tmp_path), 120.0))  # type: ignore[attr-defined]
+    pid = int(_wait_for_pids_of(tmp_path, 0))
+    ray_executor.close()  # type: ignore[attr-defined]
+    assert running.cancelled() and ray.is_initialized()
+    deadline = time.monotonic() + 30
+    while _alive(pid) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not _alive(pid)
