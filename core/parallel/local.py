@@ -195,15 +195,19 @@ class LocalExecutor:
         def run() -> None:
             if ctx is not None:
                 ctx.aborted = True
-            for task in [t for t in self._queue if t.future in wanted]:
-                self._queue.remove(task)
-                task.future.cancel()
+            with self._lock:
+                queued = [t for t in self._queue if t.future in wanted]
+                for task in queued:
+                    self._queue.remove(task)
+            for task in queued:
+                if not task.future.cancel():  # a re-run waiting for a new worker is running already
+                    task.future.set_exception(cf.CancelledError())
             victims = [w for w in self._pool if w.task is not None and w.task.future in wanted]
             self._kill(victims)
             dead.set()
 
         if self._command(run):
-            dead.wait()
+            dead.wait(timeout=_KILL_WAIT_SECONDS * 4)  # bounded: the dispatcher may be gone with an error
 
     # -- talking to the dispatcher ----------------------------------------------------------------
 
