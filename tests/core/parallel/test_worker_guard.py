@@ -55,3 +55,31 @@ def test_without_the_guard_it_would_keep_running() -> None:  # the case the guar
         assert _alive(worker)
     finally:
         os.kill(worker, 9)
+
+
+# The same with the local executor's own workers (core.parallel.local): a parent killed mid-task.
+EXECUTOR_PARENT = """
+import os, time
+from core.parallel.local import LocalExecutor
+
+executor = LocalExecutor(workers=1)
+busy = executor.submit(time.sleep, 60)
+while not executor.worker_pids():
+    time.sleep(0.05)
+print(executor.worker_pids()[0], flush=True)
+time.sleep(3)  # the worker is started and busy sleeping now
+os._exit(0)
+"""
+
+
+def test_local_executor_workers_exit_when_their_parent_dies() -> None:
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
+    parent = subprocess.Popen([sys.executable, "-c", EXECUTOR_PARENT], cwd=root, stdout=subprocess.PIPE, text=True)
+    assert parent.stdout is not None
+    worker = int(parent.stdout.readline())
+    parent.wait(timeout=60)
+    parent.stdout.close()
+    deadline = time.monotonic() + 10
+    while _alive(worker):
+        assert time.monotonic() < deadline, "the orphaned worker kept running"
+        time.sleep(0.1)
