@@ -28,6 +28,7 @@ import numpy as np
 from core.demos.library import Segment
 from core.demos.trajectory import BimanualTrajectory
 from core.knots import KnotType, analyze
+from core.parallel.executor import checkpoint
 from core.registration.registrar import EXACT, RegistrationParams, register
 from core.registration.transfer import TransferParams, transfer_trajectory
 from core.sim.cloud import observe_rope
@@ -134,6 +135,7 @@ class Transition:
         self.close()
 
     def __call__(self, state: RopeState, segment: Segment, *, scene_cloud_n3: np.ndarray | None = None) -> Outcome:
+        checkpoint()  # a cancelled serial run (a server job) stops here, not after its whole episode
         t0 = time.perf_counter()
         p = self.params
         cloud = observe(state, p) if scene_cloud_n3 is None else scene_cloud_n3

@@ -8,6 +8,7 @@
 - ``crossval``: held-out picks of a Q-function at labelled states, against nearest neighbour (no simulation).
 - ``expert``: the judging automatic expert (``Expert``): the best of the K cheapest candidates, judged
   by rollouts; the default labeler.
-- ``oracle``: the older automatic expert that labels executions with the true simulator (``Oracle``,
-  ``label_many``); ``oracle_bootstrap``: labelling in rounds guided by a model of the rounds before.
+- ``oracle``: the older automatic expert that labels executions with the true simulator (``Oracle``),
+  and ``label_many`` (either of them on a ``core.parallel`` executor, a ``Labeller`` per worker);
+  ``oracle_bootstrap``: labelling in rounds guided by a model of the rounds before.
 """
