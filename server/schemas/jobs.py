@@ -1,9 +1,10 @@
 from __future__ import annotations
 
 import datetime as dt
+import math
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from db.models import Job, JobStatus
 from server.schemas.common import RowId
@@ -15,6 +16,32 @@ class JobCreate(BaseModel):
     kind: str = Field(min_length=1, max_length=64, description="A registered job kind (GET /api/jobs/kinds).")
     params: dict[str, Any] = Field(default_factory=dict, description="Validated against the kind's schema.")
     after_job_id: RowId | None = Field(None, description="Start only after this job succeeded.")
+
+    @field_validator("params")
+    @classmethod
+    def _finite_params(cls, params: dict[str, Any]) -> dict[str, Any]:
+        # JSON's NaN / Infinity would be stored as null (strict JSON has neither): refuse them.
+        where = non_finite_path(params)
+        if where is not None:
+            raise ValueError(f"params{where} is not a finite number (NaN and infinities are not accepted)")
+        return params
+
+
+def non_finite_path(value: Any, path: str = "") -> str | None:
+    """Where in ``value`` (nested dicts and lists) the first NaN or infinity is, e.g. ``.a[2]``; None if nowhere."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return path
+    if isinstance(value, dict):
+        items: Any = ((f"{path}.{key}", item) for key, item in value.items())
+    elif isinstance(value, (list, tuple)):
+        items = ((f"{path}[{i}]", item) for i, item in enumerate(value))
+    else:
+        return None
+    for where, item in items:
+        found = non_finite_path(item, where)
+        if found is not None:
+            return found
+    return None
 
 
 class JobPublic(BaseModel):

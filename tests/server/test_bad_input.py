@@ -197,3 +197,21 @@ def test_bad_requests_keep_the_connection(served: int) -> None:
             assert health.status == 200 and b'"ok"' in health.read(), f"after {method} {url}"
     finally:
         connection.close()
+
+
+@pytest.mark.parametrize(("body", "where"), [
+    ('{"kind": "test_sum", "params": {"numbers": [1.0, NaN]}}', "params.numbers[1]"),
+    ('{"kind": "test_sum", "params": {"numbers": [1.0], "step_seconds": Infinity}}', "params.step_seconds"),
+    ('{"kind": "test_sum", "params": {"numbers": [1.0], "extra": {"deep": [{"x": -Infinity}]}}}',
+     "params.extra.deep[0].x"),
+])
+def test_non_finite_numbers_in_job_params(sample: tuple[TestClient, list[int]], body: str, where: str) -> None:
+    """JSON's NaN / Infinity inside a job's params would be stored as null: a 422 naming where it is."""
+    client, (done, _, _) = sample
+    response = _request(client, "POST", "/api/jobs", body)
+    assert response.status_code == 422, response.text
+    _assert_clear_4xx(response, where, "not a finite number")
+    assert client.get("/api/jobs").json()["total"] == 0  # nothing queued
+    _still_served(client, done)
+    ok = _request(client, "POST", "/api/jobs", '{"kind": "test_sum", "params": {"numbers": [1.0, 2.5]}}')
+    assert ok.status_code == 201, ok.text
