@@ -27,6 +27,7 @@ from starlette.concurrency import run_in_threadpool
 
 from db.migrate import upgrade_to_head
 from db.session import create_db_engine, create_session_factory, session_scope
+from server.access import install_log_redaction
 from server.deps import require_access
 from server.errors import error_responses, install_error_handlers
 from server.jobs.registry import import_job_modules, job_modules
@@ -39,7 +40,7 @@ from server.labeling.libraries import LibraryRegistry, default_library_paths
 from server.labeling.prepared import Preparer
 from server.labeling.simulator import SimulationService, reset_running
 from server.labeling.task_info import task_info
-from server.routes import evaluations, executions, exports, health, jobs, labelers, models, viewer
+from server.routes import evaluations, executions, exports, health, jobs, labelers, models, session, tasks, viewer
 from server.routes.pages import mount_pages
 from server.settings import Settings, settings_from_env
 from server.version import VERSION
@@ -51,6 +52,8 @@ API_PREFIX = "/api"
 
 OPENAPI_TAGS = [
     {"name": "health", "description": "Liveness; no token needed."},
+    {"name": "session", "description": "Browser sessions: the access token exchanged for an HttpOnly cookie."},
+    {"name": "tasks", "description": "The knot-tying tasks this server knows, and which have a library loaded."},
     {"name": "labelers", "description": "Who labels. Requests that label or start work name their labeler."},
     {"name": "executions", "description": "Labelled executions: attempts to tie a knot, step by step."},
     {"name": "jobs", "description": "Background jobs (train, evaluate, auto_label): progress, cancel, rerun."},
@@ -152,9 +155,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     app.state.job_modules = modules
+    install_log_redaction(settings)  # no token in the server's log, uvicorn's access log included
     install_error_handlers(app)
     app.include_router(health.router, prefix=API_PREFIX)
-    for module in (labelers, executions, jobs, models, evaluations, exports, viewer):
+    for module in (session, tasks, labelers, executions, jobs, models, evaluations, exports, viewer):
         app.include_router(
             module.router,
             prefix=API_PREFIX,
@@ -162,5 +166,5 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             responses=error_responses(401, 403),
         )
     mount_pages(app)  # the browser pages and their assets (web/)
-    app.include_router(viewer_proxy.router)  # checks its own capability (browsers' websockets send no header)
+    app.include_router(viewer_proxy.router)  # checks access, its capability and the Origin itself
     return app

@@ -5,31 +5,33 @@ Labeler identity: a request that labels or launches work names its labeler with 
 ``X-Knotlab-Labeler: <name>`` (or ``?labeler=<name>``); the name must have been registered with
 ``POST /api/labelers``.
 
-Access: with a token configured (mandatory beyond localhost) every API request carries it as
-``Authorization: Bearer <token>`` or ``?token=<token>``. Without a token the app answers only
-clients on this machine, whatever address it was bound to.
+Access (``server.access``): with a token configured (mandatory beyond localhost) every API request
+carries ``Authorization: Bearer <token>`` or the session cookie a page got for it from
+``POST /api/session``; a token in the query string is not accepted. Without a token the app answers
+only clients on this machine, whatever address it was bound to.
 """
 
 from __future__ import annotations
 
-import secrets
 from collections.abc import Iterator
 from typing import Annotated
 
 from fastapi import Depends, Header, HTTPException, Query, Request, status
-from fastapi.security import APIKeyQuery, HTTPAuthorizationCredentials, HTTPBearer
+from fastapi.security import APIKeyCookie, HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
 from db.models import Labeler
+from server.access import SESSION_COOKIE, AccessError, Unauthenticated, check_access
 from server.jobs.worker import JobWorker
-from server.settings import Settings, is_loopback
+from server.settings import Settings
 
 LABELER_HEADER = "X-Knotlab-Labeler"
 LABELER_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}$"
 
 _bearer = HTTPBearer(auto_error=False, description="The server's access token (see `knotlab serve --token`).")
-_token_query = APIKeyQuery(name="token", auto_error=False, description="The access token, for links and viewers.")
+_session_cookie = APIKeyCookie(name=SESSION_COOKIE, auto_error=False,
+                               description="The pages' session (POST /api/session with the Bearer token sets it).")
 
 
 def get_settings(request: Request) -> Settings:
@@ -68,27 +70,16 @@ def require_access(
     request: Request,
     settings: SettingsDep,
     bearer: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
-    token: Annotated[str | None, Depends(_token_query)],
+    cookie: Annotated[str | None, Depends(_session_cookie)],
 ) -> None:
-    if settings.token is None:
-        client = request.client
-        if client is not None and not is_loopback(client.host):
-            raise HTTPException(
-                status.HTTP_403_FORBIDDEN,
-                "this server has no access token configured and only answers requests from this machine",
-            )
-        return
-    supplied = bearer.credentials if bearer is not None else token
-    if not supplied:
-        raise HTTPException(
-            status.HTTP_401_UNAUTHORIZED,
-            "an access token is required: send 'Authorization: Bearer <token>' or add ?token=<token>",
-            headers={"WWW-Authenticate": "Bearer"},
-        )
-    if not secrets.compare_digest(supplied.encode(), settings.token.encode()):
-        raise HTTPException(
-            status.HTTP_401_UNAUTHORIZED, "invalid access token", headers={"WWW-Authenticate": "Bearer"}
-        )
+    try:
+        check_access(settings, client_host=request.client.host if request.client else None,
+                     bearer=bearer.credentials if bearer is not None else None, cookie=cookie)
+    except Unauthenticated as error:
+        raise HTTPException(status.HTTP_401_UNAUTHORIZED, error.message,
+                            headers={"WWW-Authenticate": "Bearer"}) from None
+    except AccessError as error:
+        raise HTTPException(status.HTTP_403_FORBIDDEN, error.message) from None
 
 
 def get_labeler(

@@ -18,9 +18,8 @@ by ``settings_from_env`` (the app factory calls it when it is given no settings)
                                        worker time (1/0; server.labeling.prepared)  1
     KNOTLAB_REPLAY_MAX_FRAMES          frames kept per candidate replay     60
     KNOTLAB_VISER                      run the viser 3-D viewer (1/0)       1
-    KNOTLAB_VISER_PORT                 its port (0 = any free; viser moves to port+1 if busy)  8080
-    KNOTLAB_VIEWER_PROXY               serve viser through the app at /viser/ (1/0; default: when
-                                       bound beyond localhost)
+    KNOTLAB_VISER_PORT                 its port on 127.0.0.1 (0 = any free; viser moves to port+1 if
+                                       busy); pages reach it only through the app (/viser/)  8080
 """
 
 from __future__ import annotations
@@ -70,7 +69,6 @@ class Settings:
     replay_max_frames: int = 60
     viser_enabled: bool = True
     viser_port: int = 8080
-    viewer_proxy: bool | None = None
 
     def __post_init__(self) -> None:
         if not self.database_url:
@@ -106,11 +104,6 @@ class Settings:
                 f"host {self.host!r} is reachable from other machines: an access token is required "
                 "(KNOTLAB_TOKEN or --token)"
             )
-
-    @property
-    def proxy_viewer(self) -> bool:
-        """Whether pages embed viser through the app's /viser/ proxy (rather than its own port)."""
-        return self.viewer_proxy if self.viewer_proxy is not None else self.requires_token
 
     @property
     def requires_token(self) -> bool:
@@ -154,10 +147,6 @@ def _library_paths(raw: str) -> tuple[tuple[str, str], ...]:
     return tuple(pairs)
 
 
-def _optional_bool(raw: str) -> bool | None:
-    return None if raw.lower() in ("auto", "") else _bool(raw)
-
-
 def settings_from_env(environ: Mapping[str, str] | None = None) -> Settings:
     """Settings from ``KNOTLAB_*`` variables of ``environ`` (default ``os.environ``)."""
     env = os.environ if environ is None else environ
@@ -181,5 +170,4 @@ def settings_from_env(environ: Mapping[str, str] | None = None) -> Settings:
         replay_max_frames=_parse(env, "REPLAY_MAX_FRAMES", int, defaults.replay_max_frames),
         viser_enabled=_parse(env, "VISER", _bool, defaults.viser_enabled),
         viser_port=_parse(env, "VISER_PORT", int, defaults.viser_port),
-        viewer_proxy=_parse(env, "VIEWER_PROXY", _optional_bool, None),
     )

@@ -11,8 +11,7 @@ from db.models import Execution
 from server.deps import SessionDep, SettingsDep
 from server.errors import error_responses
 from server.schemas.common import RowId
-from server.schemas.viewer import BindRequest, ControlRequest, PlayRequest, ViewerInfo, ViewerResult
-from server.viewer.bridge import PATH_RE, view_path
+from server.schemas.viewer import VIEW_KEY_PATTERN, BindRequest, ControlRequest, PlayRequest, ViewerInfo, ViewerResult
 from server.viewer.proxy import proxy_path
 
 router = APIRouter(prefix="/viewer", tags=["viewer"])
@@ -26,6 +25,8 @@ def _bridge(request: Request) -> Any:
 
 
 @router.get("", summary="The viser URL to embed for an execution", response_model=ViewerInfo,
+            description="A path on this app (`/viser/...`): the page embeds it in an iframe; its websocket "
+            "is checked for access, for this view's capability (in the path) and for the page's Origin.",
             responses=error_responses(404, 422))
 def get_viewer(
     request: Request,
@@ -33,26 +34,17 @@ def get_viewer(
     session: SessionDep,
     execution: Annotated[RowId | None, Query(description="The execution the page shows.")] = None,
     view: Annotated[str | None, Query(description="A key naming this page's view (default: a new random one).",
-                                      pattern=r"^[A-Za-z0-9_\-]{1,64}$")] = None,
+                                      pattern=VIEW_KEY_PATTERN)] = None,
 ) -> ViewerInfo:
     viewer = getattr(getattr(request.app.state, "labeling", None), "viewer", None)
     if viewer is None:
-        return ViewerInfo(enabled=False, port=None, proxied=False, url=None, execution_id=execution, view_key=None,
-                          clients=[])
+        return ViewerInfo(enabled=False, port=None, url=None, execution_id=execution, view_key=None, clients=[])
     if execution is not None and session.get(Execution, execution) is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"execution {execution} not found")
     key = view or secrets.token_urlsafe(9).replace("-", "_")
-    port = viewer.port
-    url: str | None
-    if execution is None:
-        url = f"http://127.0.0.1:{port}/" if not settings.proxy_viewer else None
-    elif settings.proxy_viewer:
-        url = str(request.base_url).rstrip("/") + proxy_path(settings, execution, key)
-    else:
-        url = f"http://127.0.0.1:{port}/?websocket=ws://127.0.0.1:{port}{view_path(execution, key)}"
-    assert execution is None or PATH_RE.match(view_path(execution, key))
-    return ViewerInfo(enabled=True, port=port, proxied=settings.proxy_viewer, url=url, execution_id=execution,
-                      view_key=key, clients=viewer.clients())
+    url = proxy_path(settings, execution, key) if execution is not None else None
+    return ViewerInfo(enabled=True, port=viewer.port, url=url, execution_id=execution, view_key=key,
+                      clients=viewer.clients())
 
 
 @router.get("/clients", summary="Connected viser clients and what they show")

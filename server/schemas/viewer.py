@@ -6,6 +6,8 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from server.schemas.common import RowId, StepIndex
 
+VIEW_KEY_PATTERN = r"^[A-Za-z0-9_\-]{1,64}$"
+
 
 class _Body(BaseModel):
     model_config = ConfigDict(extra="forbid")
@@ -13,9 +15,10 @@ class _Body(BaseModel):
 
 class ViewerInfo(BaseModel):
     enabled: bool
-    port: int | None = Field(description="The local viser port (get_port(): viser moves on if the asked one is busy).")
-    proxied: bool = Field(description="Whether the URL goes through the app (/viser/...) rather than viser's port.")
-    url: str | None = Field(description="What the page embeds (an iframe src) to show `execution_id`.")
+    port: int | None = Field(description="The local viser port (get_port(): viser moves on if the asked one is "
+                             "busy). It shows no execution to a client that connects to it directly.")
+    url: str | None = Field(description="What the page embeds (an iframe src, a path on this app) to show "
+                            "`execution_id`: the viser client through the app's checked proxy.")
     execution_id: int | None
     view_key: str | None
     clients: list[dict[str, Any]]
@@ -26,7 +29,7 @@ class BindRequest(_Body):
     (a page keeps its viser view across executions instead of reloading it)."""
 
     client_id: int | None = None
-    view_key: str | None = Field(None, pattern=r"^[A-Za-z0-9_\-]{1,64}$")
+    view_key: str | None = Field(None, pattern=VIEW_KEY_PATTERN)
     execution_id: RowId
 
     @model_validator(mode="after")

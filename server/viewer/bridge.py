@@ -1,10 +1,14 @@
 """One ``viser.ViserServer`` inside the app, with a scene per browser client bound to an execution.
 
-Binding. A page embeds viser with a websocket URL whose *path* names what it shows:
-``/knotlab/e/{execution_id}/{view_key}`` (viser's client takes its websocket URL from the
-``?websocket=`` parameter, or derives it from the page URL; viser's server accepts a websocket on
-any path). When a client connects, the bridge reads that path and draws the execution's current
-state into ``client.scene`` for that client only. ``view_key`` (chosen by the page, e.g. one per
+Binding. viser listens on 127.0.0.1 only, checks no Origin and has no authentication, so pages never
+reach it directly: they embed the app's proxy (``server.viewer.proxy``, which checks access, a
+per-view capability and the Origin), and the proxy's websocket to viser has a *path* naming what it
+shows: ``/knotlab/e/{execution_id}/{view_key}/{secret}`` (``upstream_path``), ``secret`` an HMAC of
+the execution and view keyed by a random per-process key that never leaves this process (viser's
+server accepts a websocket on any path). When a client connects, the bridge checks that path and
+draws the execution's current state into ``client.scene`` for that client only; a client that
+connected to viser's port itself (any other path, a wrong secret) is bound to nothing and sees an
+empty table. ``view_key`` (chosen by the page, e.g. one per
 tab) lets the API address "the viewer of this tab" (play a replay there). After a server restart
 the page's viser client reconnects with the same path and is bound again. ``bind(client_id, ...)``
 rebinds a client explicitly, ``bind_view(view_key, ...)`` the clients of a page's view when the
@@ -14,9 +18,9 @@ page's first execution: after a server restart it shows that one until the page 
 
 Playback. ``play`` loads a candidate's replay (rope nodes, gripper poses and openings, frame times;
 the action, then the pull test's frames if it was pulled) and animates it at real speed in the
-client's scene, interpolating between the stored frames; the client's GUI gets a frame slider
-(scrub: pauses), play/pause buttons, which the API drives too, and a label saying which frames are
-the pull.
+client's scene, interpolating between the stored frames; the page's own timeline drives it (play /
+control: pause, resume, seek), and the client's GUI only gets a label saying what plays and which
+frames are the pull (steps and frames counted from 1, as on the page).
 
 The connection path is read from viser's websocket server (``_live_connections``, private in viser
 1.1.1: its public API, ``ViserServer.get_clients()`` and ``ClientHandle``, says nothing of a client's
@@ -26,8 +30,11 @@ websocket request); ``connection_path`` is the one place that does it and
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import logging
 import re
+import secrets
 import threading
 import time
 from dataclasses import dataclass, field
@@ -47,12 +54,9 @@ from server.viewer import scene as draw
 
 log = logging.getLogger(__name__)
 
-PATH_RE = re.compile(r"^/knotlab/e/(\d+)/([A-Za-z0-9_\-]{1,64})/?$")
+VIEW_KEY_PATTERN = r"^[A-Za-z0-9_\-]{1,64}$"
+PATH_RE = re.compile(r"^/knotlab/e/(\d+)/([A-Za-z0-9_\-]{1,64})/([0-9a-f]{64})/?$")
 FPS = 30.0
-
-
-def view_path(execution_id: int, view_key: str) -> str:
-    return f"/knotlab/e/{execution_id}/{view_key}"
 
 
 def connection_path(server: viser.ViserServer, client_id: int) -> str | None:
@@ -104,6 +108,11 @@ class ViewerBridge:
         self._views: dict[int, ClientView] = {}
         self._lock = threading.Lock()
         self._stop = threading.Event()
+        self._secret = secrets.token_bytes(32)  # keys upstream_path; never leaves this process
+        # Labellers get the scene, not viser's tools: no share button (it would publish the scene
+        # through viser's public relay), no logo. (viser 1.1.1 has no public switch for its scene
+        # tree and developer settings.)
+        server.gui.configure_theme(show_share_button=False, show_logo=False)
         server.scene.set_up_direction("+z")
         # Default lights only: the HDRI environment map costs a software-rendering browser ~5 CPU-s
         # per connection (measured with headless chromium) and adds nothing visible to this scene.
@@ -134,14 +143,24 @@ class ViewerBridge:
 
     # -- clients ----------------------------------------------------------------------------------
 
+    def _view_secret(self, execution_id: int, view_key: str) -> str:
+        return hmac.new(self._secret, f"{execution_id}/{view_key}".encode(), hashlib.sha256).hexdigest()
+
+    def upstream_path(self, execution_id: int, view_key: str) -> str:
+        """The websocket path on viser's port that shows ``execution_id`` in view ``view_key`` (for the proxy)."""
+        return f"/knotlab/e/{execution_id}/{view_key}/{self._view_secret(execution_id, view_key)}"
+
     def _connected(self, client: viser.ClientHandle) -> None:
         view = ClientView(client)
         with self._lock:
             self._views[client.client_id] = view
         path = connection_path(self.server, client.client_id)
         match = PATH_RE.match(path or "")
-        if match:
+        if match and hmac.compare_digest(match.group(3), self._view_secret(int(match.group(1)), match.group(2))):
             self.bind(client.client_id, int(match.group(1)), view_key=match.group(2))
+        else:
+            log.warning("viser client %s connected without a valid view secret: it is shown no execution",
+                        client.client_id)
 
     def _disconnected(self, client: viser.ClientHandle) -> None:
         with self._lock:
@@ -288,25 +307,13 @@ class ViewerBridge:
         view.gui.clear()
 
     def _add_player_gui(self, view: ClientView, player: Player) -> None:
-        gui = view.client.gui
+        # The page owns the timeline (its slider and play button drive play / control): the viser panel
+        # only says what is playing, steps and frames counted from 1 as on the page.
         n = len(player.times_t)
-        slider = gui.add_slider("Frame", min=0, max=max(n - 1, 1), step=1, initial_value=0)
-        play = gui.add_button("Play / pause")
-        label = f"**{player.segment}**, step {player.step}"
+        label = f"**{player.segment}**, step {player.step + 1}"
         if player.pull_from is not None:
-            label += f"; frames {player.pull_from}–{n - 1}: the pull test"
-        view.gui = {"slider": slider, "play": play, "label": gui.add_markdown(label)}
-        client_id = view.client.client_id
-
-        @slider.on_update
-        def _(event: Any) -> None:
-            if getattr(event, "client", None) is None:
-                return  # our own update from the animation
-            self.control(action="seek", frame=int(slider.value), client_id=client_id)
-
-        @play.on_click
-        def _(event: Any) -> None:
-            self.control(action="pause" if player.playing else "resume", client_id=client_id)
+            label += f"; frames {player.pull_from + 1}–{n}: the pull test"
+        view.gui = {"label": view.client.gui.add_markdown(label)}
 
     def _show_frame(self, view: ClientView, player: Player) -> None:
         rope = draw.interpolate(player.times_t, player.rope_tk3, player.t)
@@ -315,9 +322,6 @@ class ViewerBridge:
         with view.client.atomic():
             player.handles["rope"].points = rope.astype(np.float32)
             draw.set_grippers(player.handles["grippers"], hmats_g44=hmats, opening_g=opening)
-            slider = view.gui.get("slider")
-            if slider is not None and int(slider.value) != player.frame_index():
-                slider.value = player.frame_index()
 
     def _animate(self) -> None:
         last = time.monotonic()

@@ -20,6 +20,7 @@ from tests.server.conftest import ClientFactory, labeling_settings
 from tests.tiny_library import SEGMENTS
 
 ALICE = {"X-Knotlab-Labeler": "alice"}
+LOCAL_ORIGIN = "http://127.0.0.1:8000"  # the app's own pages, as the browser names them (Origin, Host)
 
 
 def camera_message() -> bytes:
@@ -33,7 +34,7 @@ def camera_message() -> bytes:
     return msgspec.msgpack.encode(message)
 
 
-def _fake_replay(db_url: str, execution_id: int) -> None:
+def fake_replay(db_url: str, execution_id: int) -> None:
     """A short replay for the first candidate (the viewer is tested, not the simulator)."""
     t = 5
     rope = np.repeat(np.linspace([-0.7, 0, 0.005], [0.7, 0, 0.005], 71)[None], t, axis=0).astype(np.float32)
@@ -53,28 +54,28 @@ def test_viewer_bind_proxy_and_play(make_client: ClientFactory, tiny_library: Pa
     client.post("/api/labelers", json={"name": "alice"})
     eid = client.post("/api/executions", json={"task": "overhand", "initial_state_from": "library_start"},
                       headers=ALICE).json()["id"]
-    _fake_replay(db_url, eid)
+    fake_replay(db_url, eid)
     bridge = client.app.state.labeling.viewer
 
     info = client.get(f"/api/viewer?execution={eid}&view=tab1").json()
-    assert info["enabled"] and not info["proxied"] and info["port"] == bridge.port
-    assert info["url"].startswith(f"http://127.0.0.1:{bridge.port}/?websocket=ws://")
-    index = httpx.get(f"http://127.0.0.1:{info['port']}/", timeout=10)
-    assert index.status_code == 200 and "<html" in index.text.lower()
-
-    # Through the app: the page, then the websocket, named by a signed path.
-    proxied = client.get(f"/api/viewer?execution={eid}&view=tab1").json()
+    assert info["enabled"] and info["port"] == bridge.port
     from server.viewer.proxy import proxy_path
 
     path = proxy_path(client.app.state.settings, eid, "tab1")
+    assert info["url"] == path  # always through the app: never viser's own port
+    index = httpx.get(f"http://127.0.0.1:{info['port']}/", timeout=10)
+    assert index.status_code == 200 and "<html" in index.text.lower()  # (its static client only)
+
+    # Through the app: the page, then the websocket, named by a signed path.
     page = client.get(path)
     assert page.status_code == 200 and "<html" in page.text.lower()
     assert client.get(path.replace("/tab1/", "/tab2/")).status_code == 403
-    assert proxied["clients"] == []
+    assert info["clients"] == []
     # Starlette's TestClient cancels a websocket handler still closing its upstream when the block exits,
     # and reports that as CancelledError: a test-harness race, not a proxy error (asserted inside).
     with contextlib.suppress(CancelledError), \
-            client.websocket_connect(path.rstrip("/"), subprotocols=[f"viser-v{viser.__version__}"]) as ws:
+            client.websocket_connect("ws://127.0.0.1:8000" + path.rstrip("/"), subprotocols=[f"viser-v{viser.__version__}"],
+                                     headers={"origin": LOCAL_ORIGIN}) as ws:
         ws.receive_bytes()  # viser's first messages
         ws.send_bytes(camera_message())
         deadline = time.monotonic() + 10
@@ -83,19 +84,19 @@ def test_viewer_bind_proxy_and_play(make_client: ClientFactory, tiny_library: Pa
             time.sleep(0.05)
         assert clients[0]["execution_id"] == eid and clients[0]["view_key"] == "tab1"
         client_id = clients[0]["client_id"]
-        assert connection_path(bridge.server, client_id) == f"/knotlab/e/{eid}/tab1"
+        assert connection_path(bridge.server, client_id) == bridge.upstream_path(eid, "tab1")
 
         played = client.post("/api/viewer/play", json={"execution_id": eid, "step": 0, "segment": SEGMENTS[0],
                                                         "view_key": "tab1"})
         assert played.status_code == 200 and played.json() == {"n_clients": 1}
         view = bridge.view(client_id)
         assert view is not None
-        assert {"rope", "grippers"} <= set(view.player.handles) and "slider" in view.gui
+        assert {"rope", "grippers"} <= set(view.player.handles) and set(view.gui) == {"label"}  # the page has the timeline
         time.sleep(0.6)  # the 0.4 s replay plays at real speed to its end
         assert not view.player.playing and view.player.t == view.player.duration
         assert np.allclose(view.player.handles["grippers"][0]["frame"].position, [0.2, 0, 0], atol=1e-6)
         seek = client.post("/api/viewer/control", json={"action": "seek", "frame": 0, "view_key": "tab1"})
-        assert seek.json() == {"n_clients": 1} and view.gui["slider"].value == 0
+        assert seek.json() == {"n_clients": 1} and view.player.t == 0.0 and not view.player.playing
         assert client.post("/api/viewer/play", json={"execution_id": eid, "step": 0, "segment": SEGMENTS[1],
                                                      "view_key": "tab1"}).status_code == 409  # not simulated
         assert client.post("/api/viewer/bind", json={"client_id": 999, "execution_id": eid}).status_code == 404

@@ -1,18 +1,78 @@
-// The API client shared by the pages: token and labeler handling, JSON requests, errors.
+// The API client shared by the pages: access, labeler handling, JSON requests, errors.
 //
-// Token: opened as ?token=..., kept in this tab's sessionStorage (never in localStorage: a shared
-// machine must not keep it). Labeler: ?labeler=... or the last one chosen in this browser profile
-// (localStorage), sent as the X-Knotlab-Labeler header.
+// Access (server/access.py): a token-mode server is opened once with its token in the fragment
+// (/#token=..., as `knotlab serve` prints it; ?token=... works too). This module trades it for the
+// session cookie (POST /api/session with the Bearer header: HttpOnly, SameSite=Strict) and drops it
+// from the address bar; the token is kept nowhere else, and requests, event streams, downloads and
+// the viser view all go with the cookie. Without a valid session every page shows how to get one.
+// Labeler: ?labeler=... or the last one chosen in this browser profile (localStorage), sent as the
+// X-Knotlab-Labeler header.
 
-const TOKEN_KEY = "knotlab.token";
 const LABELER_KEY = "knotlab.labeler";
 
 const params = new URLSearchParams(location.search);
-if (params.get("token")) sessionStorage.setItem(TOKEN_KEY, params.get("token"));
 if (params.get("labeler")) localStorage.setItem(LABELER_KEY, params.get("labeler"));
 
-export function token() {
-  return sessionStorage.getItem(TOKEN_KEY);
+function takeTokenFromUrl() {
+  const url = new URL(location.href);
+  const hash = new URLSearchParams(url.hash.replace(/^#/, ""));
+  const token = hash.get("token") || url.searchParams.get("token");
+  if (!token) return null;
+  hash.delete("token");
+  url.searchParams.delete("token");
+  url.hash = hash.toString();
+  history.replaceState(null, "", url); // out of the address bar, history and shared links
+  return token;
+}
+
+/** Resolves once a token from the URL (if any) has been exchanged for the session cookie. */
+export const sessionReady = (async () => {
+  const token = takeTokenFromUrl();
+  if (!token) return;
+  try {
+    const response = await fetch("/api/session", { method: "POST", headers: { Authorization: `Bearer ${token}` } });
+    if (!response.ok) {
+      const data = await response.json().catch(() => ({}));
+      showAuthNeeded(data.detail ?? `${response.status} ${response.statusText}`);
+    }
+  } catch (error) {
+    showServerDown(`the server cannot be reached (${error.message})`);
+  }
+})();
+
+/** Token mode without a (valid) session: replace the page's content by how to get in. */
+export function showAuthNeeded(detail) {
+  if (document.getElementById("auth-needed")) return;
+  document.body.dataset.auth = "required";
+  const box = el("section", { id: "auth-needed", class: "auth-needed", role: "alert" },
+    el("h2", {}, "This knotlab server needs its access token"),
+    el("p", {}, "Open the address that ", el("code", {}, "knotlab serve"), " printed when it started: it ends in ",
+      el("code", {}, "#token=…"), ". Or add ", el("code", {}, "#token=<the server's token>"), " to this page's address and press Enter."),
+    el("p", { class: "hint" }, `(${detail})`));
+  const header = document.querySelector("body > header");
+  if (header) header.after(box);
+  else document.body.prepend(box);
+}
+
+// A token typed into the fragment of an open page: start over with it.
+window.addEventListener("hashchange", () => {
+  if (new URLSearchParams(location.hash.replace(/^#/, "")).get("token")) location.reload();
+});
+
+/** The red "server cannot be reached" line; cleared by the next answer from the server. */
+function showServerDown(message) {
+  say(message, "error");
+  document.body.dataset.server = "down";
+}
+
+function serverUp() {
+  if (document.body.dataset.server !== "down") return;
+  delete document.body.dataset.server;
+  const box = document.getElementById("status");
+  if (box && box.dataset.kind === "error" && /cannot be reached/.test(box.textContent)) {
+    box.textContent = "";
+    delete box.dataset.kind;
+  }
 }
 
 export function labeler() {
@@ -33,18 +93,15 @@ export class ApiError extends Error {
 
 function headers(extra = {}) {
   const h = { ...extra };
-  const t = token();
-  if (t) h.Authorization = `Bearer ${t}`;
   const who = labeler();
   if (who) h["X-Knotlab-Labeler"] = who;
   return h;
 }
 
-/** A URL with the token (and labeler) as query parameters: for links, downloads, EventSource. */
+/** A URL with the labeler (and ``extra``) as query parameters: for links, downloads, EventSource
+ * (which cannot send headers). Access goes with the session cookie, never in the URL. */
 export function authUrl(path, extra = {}) {
   const url = new URL(path, location.origin);
-  const t = token();
-  if (t) url.searchParams.set("token", t);
   const who = labeler();
   if (who && !url.searchParams.has("labeler")) url.searchParams.set("labeler", who);
   for (const [k, v] of Object.entries(extra)) if (v !== undefined && v !== null) url.searchParams.set(k, v);
@@ -52,7 +109,8 @@ export function authUrl(path, extra = {}) {
 }
 
 export async function request(method, path, body, { signal } = {}) {
-  const init = { method, headers: headers(), signal };
+  await sessionReady;
+  const init = { method, headers: headers(), signal, credentials: "same-origin" };
   if (body !== undefined) {
     init.body = JSON.stringify(body);
     init.headers["Content-Type"] = "application/json";
@@ -62,8 +120,10 @@ export async function request(method, path, body, { signal } = {}) {
     response = await fetch(path, init);
   } catch (error) {
     if (error.name === "AbortError") throw error;
+    document.body.dataset.server = "down";
     throw new ApiError(0, `the server cannot be reached (${error.message})`);
   }
+  serverUp();
   const text = await response.text();
   let data = null;
   try {
@@ -73,6 +133,7 @@ export async function request(method, path, body, { signal } = {}) {
   }
   if (!response.ok) {
     const detail = data && typeof data === "object" && data.detail ? data.detail : `${response.status} ${response.statusText}`;
+    if (response.status === 401) showAuthNeeded(detail);
     throw new ApiError(response.status, detail);
   }
   return data;

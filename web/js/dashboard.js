@@ -300,11 +300,20 @@ function updateExportLink() {
   document.getElementById("export-labels").href = authUrl("/api/exports/labels.h5", { task: task || null, complete_only: complete ? "true" : null });
 }
 
-function renderLibraryExports() {
-  // One download per task; a task without a loaded library answers 404 with the reason.
+async function loadTasks() {
+  // The server's registered tasks (GET /api/tasks): the export choices and the library downloads.
+  const tasks = (await get("/api/tasks")).items;
+  for (const t of tasks) tasksSeen.add(t.name);
+  refreshExportTasks();
+  renderLibraryExports(tasks);
+}
+
+function renderLibraryExports(tasks) {
+  // One download per task with a loaded library; the others say why there is none.
   const box = document.getElementById("export-libraries");
-  box.replaceChildren(...["overhand", "figure_eight"].map((task) =>
-    el("a", { class: "button", href: authUrl(`/api/exports/libraries/${task}.h5`), download: true }, `Library ${task} (HDF5)`)));
+  box.replaceChildren(...tasks.map((t) => (t.library
+    ? el("a", { class: "button", href: authUrl(`/api/exports/libraries/${t.name}.h5`), download: true, dataset: { task: t.name } }, `Library ${t.name} (HDF5)`)
+    : el("span", { class: "hint", title: t.library_error ?? "", dataset: { task: t.name } }, `${t.name}: no library loaded`))));
 }
 
 // ---------------------------------------------------------------- start
@@ -333,7 +342,7 @@ async function main() {
   await guard(loadKinds, "job kinds")();
   refreshJobs();
   guard(refreshLabels, "labels")();
-  renderLibraryExports();
+  await guard(loadTasks, "tasks")();
   setInterval(guard(refreshLabels, "labels"), 10000);
   setInterval(guard(refreshResults, "results"), 15000);
   document.body.dataset.ready = "1";

@@ -67,10 +67,11 @@ function normalizeCandidate(c, i = 0) {
 }
 
 function normalize(raw) {
-  // The whole library is ranked; list what is simulated or asked for, and the next few by cost.
+  // The whole library is ranked; list what is simulated or asked for, the next few by cost, and the
+  // trained model's pick wherever it ranks.
   const all = (raw.candidates ?? []).map(normalizeCandidate).sort((a, b) => a.rank - b.rank);
   let extra = 3;
-  const candidates = all.filter((c) => c.status !== "pending" || extra-- > 0);
+  const candidates = all.filter((c) => c.status !== "pending" || c.modelPick || extra-- > 0);
   const e = raw.execution ?? {};
   const status = raw.status ?? e.status;
   return {
@@ -162,7 +163,8 @@ function candidateItem(c, index) {
     pullSpan(c),
     c.failure && c.kind !== "knot" ? el("span", {}, c.failure) : null,
     c.q !== null ? el("span", { class: "q", title: "Q-value of the trained model" }, `Q ${Number(c.q).toFixed(2)}`) : null,
-    c.modelPick ? el("span", { class: "model-pick", title: "the trained model would choose this one" }, "model's pick") : null,
+    c.modelPick ? el("span", { class: "model-pick", title: "the trained model would choose this one" },
+      `model's pick (rank ${c.rank + 1} by cost)`) : null,
   );
   return el("li", {
     id: `cand-${index}`,
@@ -211,7 +213,9 @@ function render() {
   list.replaceChildren(...cands.map(candidateItem));
   list.setAttribute("aria-activedescendant", state.selected >= 0 ? `cand-${state.selected}` : "");
   const done = cands.filter((c) => c.status === "done" || c.status === "error").length;
-  $("candidate-summary").textContent = cands.length ? `${done} of ${cands.length} simulated` : "";
+  const pick = cands.find((c) => c.modelPick);
+  $("candidate-summary").textContent = cands.length
+    ? `${done} of ${cands.length} simulated${pick ? ` · model's pick: ${pick.segment} (rank ${pick.rank + 1})` : ""}` : "";
   document.body.dataset.candidatesDone = String(done);
   updateButtons();
 }
@@ -242,7 +246,6 @@ function setUrl() {
     url.searchParams.delete("execution");
     url.searchParams.delete("step");
   }
-  url.searchParams.delete("token"); // keep secrets out of history and shared links
   url.searchParams.delete("labeler");
   history.replaceState(null, "", url);
 }
@@ -296,7 +299,11 @@ function applyCandidate(data) {
   const i = cur.candidates.findIndex((c) => c.id === data.id);
   if (i < 0) { scheduleReload(); return; } // not of the step on screen: refresh
   const before = cur.candidates[i];
-  cur.candidates[i] = normalizeCandidate(data, i);
+  const next = normalizeCandidate(data, i);
+  // Events carry the simulation, not the model's scores (GET current does): keep those on the row.
+  if (next.q === null) next.q = before.q;
+  next.modelPick = next.modelPick || before.modelPick;
+  cur.candidates[i] = next;
   render();
   if (i === state.selected && before.status !== "done" && cur.candidates[i].status === "done") playSelected();
   autoSelect();
@@ -492,9 +499,10 @@ async function loadTasks() {
   let tasks = ["overhand", "figure_eight"];
   try {
     const info = await get("/api/tasks");
-    const items = Array.isArray(info) ? info : (info.items ?? []);
-    if (items.length) tasks = items.map((t) => t.name ?? t.task ?? t);
-  } catch { /* no task listing: the two paper tasks */ }
+    // The server's tasks, those with a loaded library first (the others cannot start an execution).
+    const items = [...(info.items ?? [])].sort((a, b) => Number(!a.library) - Number(!b.library));
+    if (items.length) tasks = items.map((t) => t.name);
+  } catch { /* the server is unreachable: the two paper tasks */ }
   const saved = localStorage.getItem("knotlab.task");
   $("task").replaceChildren(...tasks.map((t) => el("option", { value: t, selected: t === saved }, t)));
 }

@@ -8,7 +8,7 @@
 //   - fallback (no viser on this server): a top-down canvas drawing of the replay (rope + both
 //     grippers) from the replay endpoint, so labelling never stops.
 
-import { authUrl, el, get, post } from "./api.js";
+import { el, get, post } from "./api.js";
 
 const GRIPPER_COLORS = ["#e0457b", "#2f9be0"]; // l, r
 
@@ -68,16 +68,50 @@ export class Player {
         (this.canvas ?? this.placeholder).replaceWith(this.iframe);
         this.canvas = null;
       }
-      this.iframe.src = this.viserUrl();
+      this.iframe.src = this.viser.url; // a path on this app: the cookie goes with it, no token in it
+      // Its viser client connects a moment later: a replay already chosen is shown there once it has.
+      if (this.current && this.replay) this.retryShow(this.token);
     } else if (!this.canvas && !this.iframe) {
       this.canvas = el("canvas", { id: "replay-canvas", role: "img", "aria-label": "Top-down view of the candidate's replay" });
       this.placeholder.replaceWith(this.canvas);
     }
   }
 
-  viserUrl() {
-    const url = this.viser.url;
-    return url.startsWith("/") || url.startsWith(location.origin) ? authUrl(url) : url;
+  /** Show the current candidate in this page's viser view; false if its client is not connected. */
+  async showInViewer(token) {
+    if (!this.viser?.enabled || !this.current || token !== this.token) return true; // nothing to show there
+    const { execution, step, segment } = this.current;
+    try {
+      await post("/api/viewer/play", { execution_id: execution, view_key: this.viser.view_key, step, segment });
+    } catch (error) {
+      if (error.status === 404 || error.status === 503) return false; // not connected (yet)
+      console.warn(`viewer show: ${error.message}`);
+      return true;
+    }
+    if (token !== this.token) return true;
+    // The viewer starts the replay at frame 0, playing: bring it to where the page's timeline is.
+    const frame = Math.round(this.frame);
+    if (frame > 0 || !this.playing) {
+      const target = { execution_id: execution, view_key: this.viser.view_key };
+      await post("/api/viewer/control", { ...target, action: "seek", frame }).catch(() => null);
+      if (this.playing) await post("/api/viewer/control", { ...target, action: "resume", frame: null }).catch(() => null);
+    }
+    return true;
+  }
+
+  /** A page that opens on an already simulated candidate (deep link, resume) picks it before its viser
+   * client has connected: keep showing it until the client is there (or another candidate is chosen). */
+  async retryShow(token) {
+    if (this.retrying === token) return;
+    this.retrying = token;
+    try {
+      for (let attempt = 0; attempt < 120 && token === this.token; attempt++) {
+        if (await this.showInViewer(token)) return;
+        await new Promise((resolve) => setTimeout(resolve, Math.min(250 * (attempt + 1), 1000)));
+      }
+    } finally {
+      if (this.retrying === token) this.retrying = null;
+    }
   }
 
   async viewerCall(action, body) {
@@ -85,7 +119,6 @@ export class Player {
     if (!this.viser || !this.viser.enabled || !this.current) return null;
     const target = { execution_id: this.current.execution, view_key: this.viser.view_key };
     try {
-      if (action === "show") return await post("/api/viewer/play", { ...target, step: body.step, segment: body.segment });
       const control = { play: "resume", pause: "pause", seek: "seek" }[action];
       if (!control) return null;
       return await post("/api/viewer/control", { ...target, action: control, frame: body.frame ?? null });
@@ -139,10 +172,11 @@ export class Player {
     this.scrub.value = 0;
     this.scrub.disabled = replay.n_frames < 2;
     document.body.dataset.replay = segment;
-    await this.viewerCall("show", { execution, step, segment });
+    const shown = await this.showInViewer(token);
     if (token !== this.token) return;
     this.show();
     if (this.autoplay) this.play();
+    if (!shown) this.retryShow(token); // the viser client is still connecting
   }
 
   toggle() {
