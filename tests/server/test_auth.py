@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import io
+import logging
+
 import pytest
 
+from server.access import SESSION_COOKIE, session_value
 from server.settings import Settings, is_loopback, settings_from_env
 from tests.server.conftest import ClientFactory
 
@@ -31,14 +35,70 @@ def test_configured_token_is_required(make_client: ClientFactory, client_address
     assert "access token is required" in missing.json()["detail"]
     wrong = client.get("/api/jobs", headers={"Authorization": "Bearer nope-nope-nope"})
     assert wrong.status_code == 401 and wrong.json()["detail"] == "invalid access token"
-    assert client.get("/api/jobs", params={"token": "x" + TOKEN}).status_code == 401
     assert client.get("/api/jobs", headers={"Authorization": f"Bearer {TOKEN}"}).status_code == 200
-    assert client.get("/api/jobs", params={"token": TOKEN}).status_code == 200
+    # Never in a URL (it would be written to logs, histories and Referer headers).
+    assert client.get("/api/jobs", params={"token": TOKEN}).status_code == 401
     # Writes are protected too, and the check comes before anything is stored.
     assert client.post("/api/labelers", json={"name": "eve"}).status_code == 401
-    assert client.get("/api/labelers", params={"token": TOKEN}).json()["total"] == 0
+    assert client.get("/api/labelers", headers={"Authorization": f"Bearer {TOKEN}"}).json()["total"] == 0
     health = client.get("/api/health")
     assert health.status_code == 200 and health.json()["token_required"] is True
+
+
+def test_pages_trade_the_token_for_a_session_cookie(make_client: ClientFactory) -> None:
+    client = make_client(host="0.0.0.0", token=TOKEN)
+    assert client.post("/api/session").status_code == 401  # the token is needed to get the cookie
+    assert client.post("/api/session", headers={"Authorization": "Bearer wrong-token-123"}).status_code == 401
+    assert SESSION_COOKIE not in client.cookies
+    started = client.post("/api/session", headers={"Authorization": f"Bearer {TOKEN}"})
+    assert started.status_code == 200 and started.json() == {"token_required": True, "cookie": True}
+    set_cookie = started.headers["set-cookie"]
+    assert set_cookie.startswith(f"{SESSION_COOKIE}=") and TOKEN not in set_cookie
+    assert "HttpOnly" in set_cookie and "SameSite=strict" in set_cookie and "Path=/" in set_cookie
+    # The cookie alone lets the page in: requests, event streams, downloads.
+    assert client.get("/api/jobs").status_code == 200
+    assert client.get("/api/exports/labels.h5", params={"task": "overhand"}).status_code == 200
+    ended = client.delete("/api/session")
+    assert ended.status_code == 200 and "Max-Age=0" in ended.headers["set-cookie"]
+    assert client.get("/api/jobs").status_code == 401  # logged out
+    # A cookie of another token (the server restarted with a new one) does not let the page in.
+    client.cookies.clear()
+    client.cookies.set(SESSION_COOKIE, session_value("another-token-456"))
+    stale = client.get("/api/jobs")
+    assert stale.status_code == 401 and "#token=" in stale.json()["detail"]
+    # Without a token there is no cookie to get, and none needed on this machine.
+    local = make_client()
+    assert local.post("/api/session").json() == {"token_required": False, "cookie": False}
+    assert "set-cookie" not in local.post("/api/session").headers
+
+
+def test_the_token_is_not_written_to_the_log(make_client: ClientFactory) -> None:
+    """Every handler uvicorn and the app log to gets the redaction, uvicorn's access log included."""
+    from uvicorn.logging import AccessFormatter
+
+    stream = io.StringIO()
+    handler = logging.StreamHandler(stream)
+    handler.setFormatter(AccessFormatter('%(client_addr)s - "%(request_line)s" %(status_code)s', use_colors=False))
+    plain = logging.StreamHandler(stream)
+    access, app_log = logging.getLogger("uvicorn.access"), logging.getLogger("server.some.module")
+    access.addHandler(handler)
+    logging.getLogger("server").addHandler(plain)
+    level = access.level
+    access.setLevel(logging.INFO)
+    try:
+        make_client(host="0.0.0.0", token=TOKEN)  # installs the redaction
+        access.info('%s - "%s %s HTTP/%s" %d', "10.0.0.7:5000", "GET", f"/label?execution=2&token={TOKEN}", "1.1", 200)
+        access.info('%s - "%s %s HTTP/%s" %d', "10.0.0.7:5000", "GET", "/api/jobs?token=some-guess&x=1", "1.1", 401)
+        app_log.warning("request with Authorization: Bearer %s failed", TOKEN)
+        app_log.warning("cookie %s", session_value(TOKEN))
+    finally:
+        access.setLevel(level)
+        access.removeHandler(handler)
+        logging.getLogger("server").removeHandler(plain)
+    text = stream.getvalue()
+    assert TOKEN not in text and "some-guess" not in text and session_value(TOKEN) not in text, text
+    assert '"GET /label?execution=2&token=[redacted] HTTP/1.1" 200' in text
+    assert "/api/jobs?token=[redacted]&x=1" in text and "Bearer [redacted] failed" in text
 
 
 def test_binding_beyond_localhost_requires_a_token() -> None:
