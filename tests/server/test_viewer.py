@@ -74,7 +74,8 @@ def test_viewer_bind_proxy_and_play(make_client: ClientFactory, tiny_library: Pa
     # Starlette's TestClient cancels a websocket handler still closing its upstream when the block exits,
     # and reports that as CancelledError: a test-harness race, not a proxy error (asserted inside).
     with contextlib.suppress(CancelledError), \
-            client.websocket_connect("ws://127.0.0.1:8000" + path.rstrip("/"), subprotocols=[f"viser-v{viser.__version__}"],
+            client.websocket_connect("ws://127.0.0.1:8000" + path.rstrip("/"),
+                                     subprotocols=[f"viser-v{viser.__version__}"],
                                      headers={"origin": LOCAL_ORIGIN}) as ws:
         ws.receive_bytes()  # viser's first messages
         ws.send_bytes(camera_message())
@@ -91,7 +92,8 @@ def test_viewer_bind_proxy_and_play(make_client: ClientFactory, tiny_library: Pa
         assert played.status_code == 200 and played.json() == {"n_clients": 1}
         view = bridge.view(client_id)
         assert view is not None
-        assert {"rope", "grippers"} <= set(view.player.handles) and set(view.gui) == {"label"}  # the page has the timeline
+        assert {"rope", "grippers"} <= set(view.player.handles)
+        assert set(view.gui) == {"label"}  # the page has the timeline: no second slider / play button
         time.sleep(0.6)  # the 0.4 s replay plays at real speed to its end
         assert not view.player.playing and view.player.t == view.player.duration
         assert np.allclose(view.player.handles["grippers"][0]["frame"].position, [0.2, 0, 0], atol=1e-6)

@@ -68,7 +68,8 @@ def test_viser_port_shows_no_execution_without_the_bridge_secret(make_client: Cl
             clients = _wait_for_client(client, n)
             assert all(c["execution_id"] is None and c["view_key"] is None for c in clients), (path, clients)
         # Nothing can be played there either.
-        played = client.post("/api/viewer/play", json={"execution_id": eid, "step": 0, "segment": "x", "view_key": "tab1"})
+        played = client.post("/api/viewer/play",
+                             json={"execution_id": eid, "step": 0, "segment": "x", "view_key": "tab1"})
         assert played.status_code in (404, 409)
         # The bridge's own path (which only the proxy knows) is bound: the check is a real one.
         sockets.append(_connect_direct(bridge.port, bridge.upstream_path(eid, "tab1")))
@@ -83,7 +84,8 @@ def _proxy_ws(client: TestClient, path: str, *, origin: str | None, host: str = 
     """Open the proxy's websocket; returns once viser's first message came through (raises if refused)."""
     headers = {"origin": origin} if origin is not None else {}
     with contextlib.suppress(CancelledError), \
-            client.websocket_connect(f"ws://{host}{path.rstrip('/')}", subprotocols=SUBPROTOCOLS, headers=headers) as ws:
+            client.websocket_connect(f"ws://{host}{path.rstrip('/')}", subprotocols=SUBPROTOCOLS,
+                                     headers=headers) as ws:
         assert ws.receive_bytes()
 
 
