@@ -1,0 +1,98 @@
+"""Issue 20 in a real browser: a tab opened on an execution whose candidates are already simulated
+(deep link, Resume) shows the first replay in the 3-D view, not only on the page's slider; and a
+token-mode server greets a page without its token with how to get in, lets it in with
+``#token=``, and keeps the token out of URLs and the log."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from playwright.sync_api import expect
+
+from tests.e2e.conftest import TINY_SEGMENTS, LiveServer, PageFactory, labeling_env
+from tests.server.test_viewer import fake_replay
+
+TOKEN = "e2e-token-0123456789"
+
+
+@pytest.fixture(scope="module")
+def quiet_server(tmp_path_factory: pytest.TempPathFactory, tiny_library_file: Path) -> Iterator[LiveServer]:
+    """The tiny library and viser, but no simulation unless asked (the test writes the replay)."""
+    tmp = tmp_path_factory.mktemp("first-replay")
+    env = {**labeling_env(tiny_library_file), "KNOTLAB_AUTO_SIMULATE": "0", "KNOTLAB_PREPARE_AHEAD": "0",
+           "KNOTLAB_SIM_WORKERS": "1"}
+    live = LiveServer(f"sqlite:///{tmp / 'first.db'}", tmp / "server.log", env=env)
+    live.start(timeout=120)
+    yield live
+    live.stop()
+
+
+def _viewer_playing(server: LiveServer, execution_id: int) -> list[Any]:
+    with server.api() as api:
+        return [c["playing"] for c in api.get("/api/viewer/clients").json() if c["execution_id"] == execution_id]
+
+
+def test_a_deep_link_shows_the_first_replay_in_the_3d_view(quiet_server: LiveServer, new_page: PageFactory) -> None:
+    with quiet_server.api(labeler="alice") as api:
+        assert api.post("/api/labelers", json={"name": "alice"}).status_code in (201, 409)
+        started = api.post("/api/executions", json={"task": "overhand", "initial_state_from": "library_start"})
+        assert started.status_code == 201, started.text
+        execution_id = started.json()["id"]
+    fake_replay(quiet_server.db_url, execution_id)  # the first candidate is simulated before the tab opens
+
+    page = new_page(labeler="alice")
+    missing: list[str] = []
+    page.on("response", lambda response: missing.append(response.url) if response.status == 404 else None)
+    page.goto(f"{quiet_server.url}/label?execution={execution_id}&step=0")
+    expect(page.locator(f"body[data-replay='{TINY_SEGMENTS[0]}']")).to_have_count(1, timeout=30_000)
+    src = page.locator("#viser-frame").get_attribute("src")
+    assert src is not None and src.startswith(f"/viser/{execution_id}/") and "token" not in src
+    # The page's slider plays candidate 1; so must the 3-D view, once its viser client has connected.
+    deadline = time.monotonic() + 90
+    while not any(p and p["segment"] == TINY_SEGMENTS[0] for p in _viewer_playing(quiet_server, execution_id)):
+        assert time.monotonic() < deadline, f"the 3-D view never played the first replay: " \
+                                            f"{_viewer_playing(quiet_server, execution_id)}"
+        time.sleep(0.5)
+    # /api/tasks exists now; the only 404s are plays asked while the viser client was still connecting.
+    assert all(url.endswith("/api/viewer/play") for url in missing), missing
+
+
+@pytest.fixture(scope="module")
+def token_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
+    tmp = tmp_path_factory.mktemp("token")
+    env = {"KNOTLAB_TOKEN": TOKEN, "KNOTLAB_LIBRARY_PATHS": f"overhand={tmp / 'absent.h5'}", "KNOTLAB_VISER": "0"}
+    live = LiveServer(f"sqlite:///{tmp / 'token.db'}", tmp / "server.log", env=env)
+    live.start()
+    yield live
+    live.stop()
+
+
+def test_token_mode_pages(token_server: LiveServer, new_page: PageFactory) -> None:
+    page = new_page()
+    page.goto(f"{token_server.url}/dashboard")
+    notice = page.locator("#auth-needed")
+    expect(notice).to_be_visible()
+    expect(notice).to_contain_text("#token=")
+    expect(page.locator("#job-form")).to_be_hidden()  # not an empty job form
+
+    page.goto(f"{token_server.url}/dashboard#token={TOKEN}")
+    expect(page.locator("body[data-ready='1']")).to_have_count(1)
+    expect(page.locator("#auth-needed")).to_have_count(0)
+    expect(page.locator("#job-form")).to_be_visible()
+    assert TOKEN not in page.url  # dropped from the address bar
+    # Task choices from the server (GET /api/tasks): overhand has no library on this server.
+    expect(page.locator("#export-libraries [data-task='overhand']")).to_contain_text("no library loaded")
+    href = page.locator("#export-labels").get_attribute("href")
+    assert href is not None and "token" not in href
+    cookies = page.context.cookies()
+    assert [c["name"] for c in cookies] == ["knotlab_session"] and TOKEN not in cookies[0]["value"]
+    assert cookies[0]["httpOnly"] and cookies[0]["sameSite"] == "Strict"
+    # A later visit with the cookie alone is let in; the log never saw the token.
+    page.goto(f"{token_server.url}/label")
+    expect(page.locator("body[data-ready='1']")).to_have_count(1)
+    expect(page.locator("#auth-needed")).to_have_count(0)
+    assert TOKEN not in token_server.log()
