@@ -1,9 +1,10 @@
 """The browser pages: ``/`` and ``/dashboard`` (research dashboard), ``/label`` (labeling page;
 deep links ``/label?execution=ID&step=N``) and their assets under ``/static`` (``web/``).
 
-The pages are static files: they hold no data and need no token. They call the API with the
-token the user opened them with (``?token=``, kept in the tab's session storage) and name their
-labeler from local storage. No build step: plain HTML, ES modules and CSS.
+The pages are static files: they hold no data and need no token. A token the user opened them with
+(``#token=``, or ``?token=``) is traded once for the session cookie (``POST /api/session``,
+``server.access``) and dropped from the address bar; without a session they say how to pass the token.
+They name their labeler from local storage. No build step: plain HTML, ES modules and CSS.
 """
 
 from __future__ import annotations

@@ -70,6 +70,6 @@ def test_sigkill_during_labeling(lab_server: Server) -> None:
         assert api.post(f"/api/executions/{eid}/commit", json={"step": 1, "segment": SEGMENTS[1]},
                         headers=ALICE).json()["step"] == 2
         viewer = api.get(f"/api/viewer?execution={eid}").json()
-        assert viewer["enabled"] and httpx.get(viewer["url"].split("?")[0], timeout=10).status_code == 200
+        assert viewer["enabled"] and api.get(viewer["url"]).status_code == 200  # viser through the app's proxy
     lab_server.kill(signal.SIGTERM)
     assert "1 candidate simulations were running when the server stopped" in lab_server.log_path.read_text()
