@@ -96,3 +96,21 @@ def test_token_mode_pages(token_server: LiveServer, new_page: PageFactory) -> No
     expect(page.locator("body[data-ready='1']")).to_have_count(1)
     expect(page.locator("#auth-needed")).to_have_count(0)
     assert TOKEN not in token_server.log()
+
+
+def test_the_server_down_line_clears_when_the_server_is_back(tmp_path: Path, new_page: PageFactory) -> None:
+    env = {"KNOTLAB_LIBRARY_PATHS": f"overhand={tmp_path / 'absent.h5'}", "KNOTLAB_VISER": "0"}
+    live = LiveServer(f"sqlite:///{tmp_path / 'down.db'}", tmp_path / "server.log", env=env)
+    live.start()
+    try:
+        page = new_page()
+        page.goto(f"{live.url}/dashboard")
+        expect(page.locator("body[data-ready='1']")).to_have_count(1)
+        live.stop()
+        status = page.locator("#status")
+        expect(status).to_contain_text("cannot be reached", timeout=30_000)  # the dashboard polls every 10 s
+        live.start()  # same port
+        expect(status).not_to_contain_text("cannot be reached", timeout=30_000)
+        assert page.locator("body[data-server='down']").count() == 0
+    finally:
+        live.stop()
