@@ -94,6 +94,7 @@ class Player:
 @dataclass
 class ClientView:
     client: viser.ClientHandle
+    verified: bool = False  # connected on the bridge's secret path (through the app's proxy)
     execution_id: int | None = None
     view_key: str | None = None
     player: Player | None = None
@@ -157,6 +158,7 @@ class ViewerBridge:
         path = connection_path(self.server, client.client_id)
         match = PATH_RE.match(path or "")
         if match and hmac.compare_digest(match.group(3), self._view_secret(int(match.group(1)), match.group(2))):
+            view.verified = True
             self.bind(client.client_id, int(match.group(1)), view_key=match.group(2))
         else:
             log.warning("viser client %s connected without a valid view secret: it is shown no execution",
@@ -182,7 +184,7 @@ class ViewerBridge:
     def _targets(self, *, client_id: int | None = None, view_key: str | None = None,
                  execution_id: int | None = None) -> list[ClientView]:
         with self._lock:
-            views = list(self._views.values())
+            views = [v for v in self._views.values() if v.verified]  # never show a scene to any other client
         if client_id is not None:
             views = [v for v in views if v.client.client_id == client_id]
         if view_key is not None:

@@ -67,7 +67,10 @@ def test_viser_port_shows_no_execution_without_the_bridge_secret(make_client: Cl
             sockets.append(_connect_direct(bridge.port, path))
             clients = _wait_for_client(client, n)
             assert all(c["execution_id"] is None and c["view_key"] is None for c in clients), (path, clients)
-        # Nothing can be played there either.
+        # Nor can the API bind such a client to an execution, or play anything there.
+        rogue = clients[0]["client_id"]
+        assert client.post("/api/viewer/bind", json={"client_id": rogue, "execution_id": eid}).status_code == 404
+        assert all(c["execution_id"] is None for c in bridge.clients())
         played = client.post("/api/viewer/play",
                              json={"execution_id": eid, "step": 0, "segment": "x", "view_key": "tab1"})
         assert played.status_code in (404, 409)
