@@ -111,9 +111,10 @@ class ViewerBridge:
         self._stop = threading.Event()
         self._secret = secrets.token_bytes(32)  # keys upstream_path; never leaves this process
         # Labellers get the scene, not viser's tools: no share button (it would publish the scene
-        # through viser's public relay), no logo. (viser 1.1.1 has no public switch for its scene
-        # tree and developer settings.)
+        # through viser's public relay), no logo, and its control panel (scene tree, developer
+        # settings) starts minimized; viser 1.1.1 has no public switch to remove those two.
         server.gui.configure_theme(show_share_button=False, show_logo=False)
+        server.gui.main_panel.minimize()
         server.scene.set_up_direction("+z")
         # Default lights only: the HDRI environment map costs a software-rendering browser ~5 CPU-s
         # per connection (measured with headless chromium) and adds nothing visible to this scene.

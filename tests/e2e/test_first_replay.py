@@ -13,7 +13,7 @@ from typing import Any
 import pytest
 from playwright.sync_api import expect
 
-from tests.e2e.conftest import TINY_SEGMENTS, LiveServer, PageFactory, labeling_env
+from tests.e2e.conftest import TINY_SEGMENTS, LiveServer, PageFactory, labeling_env, screenshot
 from tests.server.test_viewer import fake_replay
 
 TOKEN = "e2e-token-0123456789"
@@ -57,6 +57,8 @@ def test_a_deep_link_shows_the_first_replay_in_the_3d_view(quiet_server: LiveSer
         assert time.monotonic() < deadline, f"the 3-D view never played the first replay: " \
                                             f"{_viewer_playing(quiet_server, execution_id)}"
         time.sleep(0.5)
+    page.frame_locator("#viser-frame").locator("canvas").first.wait_for(timeout=30_000)
+    screenshot(page, "first-replay-deep-link")  # for people: viser's panel starts minimized, no share button
     # /api/tasks exists now; the only 404s are plays asked while the viser client was still connecting.
     assert all(url.endswith("/api/viewer/play") for url in missing), missing
 
