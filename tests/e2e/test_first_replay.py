@@ -5,6 +5,8 @@ token-mode server greets a page without its token with how to get in, lets it in
 
 from __future__ import annotations
 
+import json
+import re
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -116,3 +118,49 @@ def test_the_server_down_line_clears_when_the_server_is_back(tmp_path: Path, new
         assert page.locator("body[data-server='down']").count() == 0
     finally:
         live.stop()
+
+
+def test_model_scores_stay_on_live_rows_and_a_far_pick_is_shown(quiet_server: LiveServer,
+                                                                 new_page: PageFactory) -> None:
+    """The page against the real API, with the newest model's scores written into GET current's answers
+    (no model is trained here) and one live candidate event (which, like the server's, has no scores)."""
+    with quiet_server.api(labeler="alice") as api:
+        assert api.post("/api/labelers", json={"name": "alice"}).status_code in (201, 409)
+        execution_id = api.post("/api/executions", json={"task": "overhand",
+                                                          "initial_state_from": "library_start"}).json()["id"]
+        first = next(c for c in api.get(f"/api/executions/{execution_id}/current").json()["candidates"]
+                     if c["rank"] == 0)
+
+    def scored(route: Any) -> None:
+        data = route.fetch().json()
+        for c in data["candidates"]:
+            c["q_value"] = 1.0 + 0.1 * c["rank"]
+        far = [{**first, "id": 10_000 + r, "rank": r, "segment": f"far-seg{r:02d}", "registration_cost": 9.0 + r,
+                "status": "pending", "q_value": 0.5, "model_pick": r == 23} for r in range(4, 30)]
+        data["candidates"] += far
+        route.fulfill(json=data)
+
+    event = {**first, "status": "done", "knot_type": "unknot", "n_crossings": 0, "reaches_goal": False,
+             "has_replay": False, "q_value": None, "model_pick": False}
+    sent: list[int] = []
+
+    def events(route: Any) -> None:
+        body = "retry: 60000\n\n" + ("" if sent else f"event: candidate\ndata: {json.dumps(event)}\n\n")
+        sent.append(1)
+        route.fulfill(status=200, headers={"Content-Type": "text/event-stream"}, body=body)
+
+    page = new_page(labeler="alice")
+    page.route("**/api/viewer?*", lambda route: route.fulfill(json={"enabled": False}))  # the 2-D view is enough
+    page.route(re.compile(r".*/api/executions/\d+/current$"), scored)
+    page.route(re.compile(r".*/api/executions/\d+/events.*"), events)
+    page.goto(f"{quiet_server.url}/label?execution={execution_id}")
+    pick = page.locator('#candidates li[data-segment="far-seg23"]')
+    expect(pick).to_contain_text("model's pick (rank 24 by cost)")  # listed though not simulated nor next by cost
+    expect(page.locator("#candidate-summary")).to_contain_text("model's pick: far-seg23 (rank 24)")
+    # The moment the live event has redrawn the row, its Q-value is still there (read in the same frame:
+    # a later reload of GET current would put it back anyway).
+    q_text = page.wait_for_function(f"""() => {{
+        const li = document.querySelector('#candidates li[data-segment="{first['segment']}"]');
+        return li && li.dataset.status === "done" ? (li.querySelector(".q")?.textContent ?? "none") : false;
+    }}""", timeout=30_000).json_value()
+    assert q_text == "Q 1.00"
