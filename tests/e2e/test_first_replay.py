@@ -1,7 +1,9 @@
 """Issue 20 in a real browser: a tab opened on an execution whose candidates are already simulated
-(deep link, Resume) shows the first replay in the 3-D view, not only on the page's slider; and a
-token-mode server greets a page without its token with how to get in, lets it in with
-``#token=``, and keeps the token out of URLs and the log."""
+(deep link, Resume) shows the first replay in the 3-D view, not only on the page's slider; a
+token-mode server greets a page without its token with how to get in, lets it in with ``#token=``,
+and keeps the token out of URLs and the log; the "server cannot be reached" line clears when the
+server is back; rows updated live keep their Q-values and the model's pick is shown wherever it ranks.
+No candidate is simulated here (replays are written into the database; model scores into answers)."""
 
 from __future__ import annotations
 
