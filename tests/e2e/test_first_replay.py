@@ -97,11 +97,18 @@ def test_token_mode_pages(token_server: LiveServer, new_page: PageFactory) -> No
     cookies = page.context.cookies()
     assert [c["name"] for c in cookies] == ["knotlab_session"] and TOKEN not in cookies[0]["value"]
     assert cookies[0]["httpOnly"] and cookies[0]["sameSite"] == "Strict"
-    # A later visit with the cookie alone is let in; the log never saw the token.
+    # A later visit with the cookie alone is let in.
     page.goto(f"{token_server.url}/label")
     expect(page.locator("body[data-ready='1']")).to_have_count(1)
     expect(page.locator("#auth-needed")).to_have_count(0)
-    assert TOKEN not in token_server.log()
+    # A token typed as ?token= works too (another browser); its request line reaches the log redacted.
+    other = new_page()
+    other.goto(f"{token_server.url}/label?token={TOKEN}")
+    expect(other.locator("body[data-ready='1']")).to_have_count(1)
+    expect(other.locator("#auth-needed")).to_have_count(0)
+    assert TOKEN not in other.url
+    log = token_server.log()
+    assert TOKEN not in log and "GET /label?token=[redacted] HTTP/1.1" in log, log[-2000:]
 
 
 def test_the_server_down_line_clears_when_the_server_is_back(tmp_path: Path, new_page: PageFactory) -> None:
