@@ -66,6 +66,20 @@ def test_a_deep_link_shows_the_first_replay_in_the_3d_view(quiet_server: LiveSer
     # /api/tasks exists now; the only 404s are plays asked while the viser client was still connecting.
     assert all(url.endswith("/api/viewer/play") for url in missing), missing
 
+    # The server restarts (without a token it signs views with a new secret): the page's 3-D view comes
+    # back by itself, and plays the candidate chosen again.
+    quiet_server.stop()
+    quiet_server.start(timeout=120)
+    deadline = time.monotonic() + 90
+    while not _viewer_playing(quiet_server, execution_id):
+        assert time.monotonic() < deadline, "the page's viser view did not come back after the restart"
+        time.sleep(0.5)
+    page.keyboard.press("1")
+    deadline = time.monotonic() + 60
+    while not any(p and p["segment"] == TINY_SEGMENTS[0] for p in _viewer_playing(quiet_server, execution_id)):
+        assert time.monotonic() < deadline, f"no replay after restart: {_viewer_playing(quiet_server, execution_id)}"
+        time.sleep(0.5)
+
 
 @pytest.fixture(scope="module")
 def token_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:

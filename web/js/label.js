@@ -341,7 +341,11 @@ function schedulePoll() {
 function subscribe(id) {
   if (state.events) state.events.close();
   const source = new EventSource(api.eventsUrl(id));
-  source.addEventListener("snapshot", () => scheduleReload(0)); // (re)connected: catch up
+  let snapshots = 0;
+  source.addEventListener("snapshot", () => {
+    scheduleReload(0); // (re)connected: catch up
+    if (snapshots++) player.refreshView(); // reconnected (a server restart?): is the 3-D view's URL still valid?
+  });
   source.addEventListener("candidate", (event) => applyCandidate(JSON.parse(event.data)));
   source.addEventListener("execution", () => scheduleReload(0)); // commit, undo, ... elsewhere
   source.onerror = () => schedulePoll(); // EventSource reconnects by itself; poll meanwhile

@@ -99,6 +99,22 @@ export class Player {
     return true;
   }
 
+  /** The view's URL may have changed (a server restarted without a token signs views with a new
+   * secret, so its viser client cannot reconnect): ask again, and reload the view if it did. */
+  async refreshView() {
+    if (!this.iframe || !this.viser?.enabled || this.viser.execution_id === null || this.viser.execution_id === undefined) return;
+    let info;
+    try {
+      info = await get(`/api/viewer?execution=${this.viser.execution_id}&view=${this.viser.view_key}`);
+    } catch {
+      return;
+    }
+    if (info.enabled && info.url && info.url !== this.viser.url) {
+      this.viser = info;
+      this.iframe.src = info.url;
+    }
+  }
+
   /** A page that opens on an already simulated candidate (deep link, resume) picks it before its viser
    * client has connected: keep showing it until the client is there (or another candidate is chosen). */
   async retryShow(token) {
@@ -106,6 +122,7 @@ export class Player {
     this.retrying = token;
     try {
       for (let attempt = 0; attempt < 120 && token === this.token; attempt++) {
+        if (attempt % 20 === 8) await this.refreshView(); // still no client after a few seconds
         if (await this.showInViewer(token)) return;
         await new Promise((resolve) => setTimeout(resolve, Math.min(250 * (attempt + 1), 1000)));
       }
