@@ -11,8 +11,8 @@ connected to viser's port itself (any other path, a wrong secret) is bound to no
 empty table. ``view_key`` (chosen by the page, e.g. one per
 tab) lets the API address "the viewer of this tab" (play a replay there). After a server restart
 the page's viser client reconnects through the proxy (whose path stays valid with the same token;
-without one the page fetches a new URL, ``web/js/player.js`` ``refreshView``) and is bound again. ``bind(client_id, ...)``
-rebinds a client explicitly, ``bind_view(view_key, ...)`` the clients of a page's view when the
+without one the page fetches a new URL, ``web/js/player.js`` ``refreshView``) and is bound again.
+``bind(client_id, ...)`` rebinds a client explicitly, ``bind_view(view_key, ...)`` the clients of a page's view when the
 page moves on to another execution (without reloading viser). Such a client's path still names the
 page's first execution: after a server restart it shows that one until the page plays a candidate
 (``play`` addresses the view key and rebinds it).
