@@ -18,7 +18,8 @@ from tests.core.parallel.tasks import fail, offset_state, pid_then_sleep
 from tests.core.parallel.test_executors import _alive, _wait_for_pids_of, kill_when_started
 from tests.core.tiny_library import shifted, start_of, tiny_library  # noqa: F401
 
-pytestmark = pytest.mark.slow
+# Three evaluations of 4 episodes and a Ray start: ~3 min alone, over the default 600 s when the machine is shared.
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(1800)]
 ray = pytest.importorskip("ray")
 
 
