@@ -80,6 +80,7 @@ def _skip(client: TestClient, execution: dict[str, Any]) -> None:
     assert client.post(f"/api/executions/{execution['id']}/skip", headers=ALICE).status_code == 200
 
 
+@pytest.mark.slow  # ~2.5 min: two executions simulated to the same outcomes
 def test_a_prepared_start_has_the_outcomes_of_the_same_seed_started_afresh(
     make_client: ClientFactory, tiny_library: Path, db_url: str
 ) -> None:

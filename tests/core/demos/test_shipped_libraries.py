@@ -17,6 +17,9 @@ from core.teacher.base import execute
 from core.teacher.library import LIBRARY_SPECS, run_demo_attempt
 
 SHIPPED = ["overhand", "figure_eight"]
+# The figure-eight variants of the replay checks below cost ~4 min together: slow (CI runs them), overhand
+# keeps them in the default run.
+SHIPPED_FIG8_SLOW = ["overhand", pytest.param("figure_eight", marks=pytest.mark.slow)]
 
 
 def _library(task):
@@ -120,7 +123,7 @@ def test_replaying_sample_of_demonstrations_ties_the_knot(task):
                 assert max(drift) < MAX_MEDIAN_DRIFT, (key, nudge, drift)
 
 
-@pytest.mark.parametrize("task", SHIPPED)
+@pytest.mark.parametrize("task", SHIPPED_FIG8_SLOW)
 def test_segments_of_a_sample_of_demonstrations_do_what_they_recorded(task):
     """Each segment of two demonstrations, executed from its own recorded start state, passes the
     teacher's check for its step, and the last one ties the goal."""
@@ -201,7 +204,7 @@ def test_replaying_whole_library_ties_the_knot_at_its_rate(task, step):
 START_TOLERANCE = 1e-9  # m (and quaternion units, m/s, rad/s)
 
 
-@pytest.mark.parametrize("task", SHIPPED)
+@pytest.mark.parametrize("task", SHIPPED_FIG8_SLOW)
 def test_regenerating_first_demonstration_reproduces_it(task):
     lib = _library(task)
     segs = _demos(lib)[("demo", 0)]
@@ -225,7 +228,7 @@ def test_regenerating_first_demonstration_reproduces_it(task):
     assert run.final_knot == TASKS[task].goal
 
 
-@pytest.mark.parametrize("task", SHIPPED)
+@pytest.mark.parametrize("task", SHIPPED_FIG8_SLOW)
 def test_transfer_onto_own_start_state_reproduces_outcome(task):
     lib = _library(task)
     seg = _demos(lib)[("demo", 0)][0]
