@@ -10,7 +10,9 @@ sends it) and holds a value derived from the token (an HMAC), not the token itse
 across restarts with the same token and is void when the token changes. Query-string tokens are
 not accepted by the API: URLs end up in logs, histories and Referer headers.
 
-No token: only clients on this machine are answered (whatever the bound address).
+No token: only clients on this machine are answered (whatever the bound address), and only
+under a loopback Host name, so a foreign site whose DNS name is rebound to 127.0.0.1 cannot use the
+API from the labeller's browser.
 
 ``check_access`` is the one check; ``server.deps.require_access`` (API routers) and the viser
 proxy (``server.viewer.proxy``) map its errors to HTTP / websocket refusals.
@@ -51,11 +53,20 @@ def session_value(token: str) -> str:
     return hmac.new(token.encode(), b"knotlab-session-v1", hashlib.sha256).hexdigest()
 
 
-def check_access(settings: Settings, *, client_host: str | None, bearer: str | None, cookie: str | None) -> None:
+def host_name(host_header: str) -> str:
+    """The name in a Host header, without its port (``[::1]:8000`` -> ``::1``)."""
+    return urlsplit(f"//{host_header}").hostname or ""
+
+
+def check_access(settings: Settings, *, client_host: str | None, host_header: str | None, bearer: str | None,
+                 cookie: str | None) -> None:
     """Raise ``Unauthenticated`` / ``Forbidden`` unless the request may use the app."""
     if settings.token is None:
         if client_host is None or not is_loopback(client_host):
             raise Forbidden("this server has no access token configured and only answers requests from this machine")
+        if not host_header or not is_loopback(host_name(host_header)):
+            raise Forbidden(f"this server has no access token configured and only answers requests addressed to "
+                            f"a loopback name (localhost, 127.0.0.1), not {host_header!r}")
         return
     if bearer:
         if hmac.compare_digest(bearer.encode(), settings.token.encode()):

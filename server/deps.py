@@ -74,6 +74,7 @@ def require_access(
 ) -> None:
     try:
         check_access(settings, client_host=request.client.host if request.client else None,
+                     host_header=request.headers.get("host"),
                      bearer=bearer.credentials if bearer is not None else None, cookie=cookie)
     except Unauthenticated as error:
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, error.message,

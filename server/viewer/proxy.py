@@ -61,7 +61,8 @@ def _bearer(connection: HTTPConnection) -> str | None:
 def check_request(settings: Settings, connection: HTTPConnection, execution_id: int, view_key: str, sig: str) -> None:
     """Access, then the capability; raises ``server.access`` errors (``CapabilityError`` for a bad sig)."""
     check_access(settings, client_host=connection.client.host if connection.client else None,
-                 bearer=_bearer(connection), cookie=connection.cookies.get(SESSION_COOKIE))
+                 host_header=connection.headers.get("host"), bearer=_bearer(connection),
+                 cookie=connection.cookies.get(SESSION_COOKIE))
     if not hmac.compare_digest(sig, signature(settings, execution_id, view_key)):
         raise CapabilityError("invalid viewer capability: ask GET /api/viewer for this view's URL")
 

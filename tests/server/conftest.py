@@ -42,7 +42,8 @@ def make_client(db_url: str) -> Iterator[ClientFactory]:
 
     def make(client: tuple[str, int] = LOCAL_CLIENT, **overrides: Any) -> TestClient:
         settings = Settings(**{"database_url": db_url, **FAST_JOBS, **overrides})
-        test_client = TestClient(create_app(settings), client=client)
+        # Host 127.0.0.1:8000, as a browser on this machine names the app (a token-less app checks it).
+        test_client = TestClient(create_app(settings), base_url="http://127.0.0.1:8000", client=client)
         test_client.__enter__()
         clients.append(test_client)
         return test_client

@@ -26,6 +26,16 @@ def test_remote_clients_are_refused_without_a_configured_token(make_client: Clie
     assert remote.get("/api/health").status_code == 200
 
 
+def test_a_foreign_host_name_is_refused_without_a_configured_token(client) -> None:  # noqa: ANN001
+    # DNS rebinding: a site whose name now resolves to 127.0.0.1 reaches us from the labeller's browser,
+    # same-origin with itself; only its Host header gives it away.
+    rebound = client.get("/api/jobs", headers={"host": "evil.example:8000"})
+    assert rebound.status_code == 403 and "loopback name" in rebound.json()["detail"]
+    assert client.post("/api/labelers", json={"name": "eve"}, headers={"host": "evil.example"}).status_code == 403
+    for own_name in ("localhost:8000", "127.0.0.1", "[::1]:8000"):
+        assert client.get("/api/jobs", headers={"host": own_name}).status_code == 200
+
+
 @pytest.mark.parametrize("client_address", [("127.0.0.1", 1), ("10.0.0.7", 1)])
 def test_configured_token_is_required(make_client: ClientFactory, client_address: tuple[str, int]) -> None:
     client = make_client(client=client_address, host="0.0.0.0", token=TOKEN)
