@@ -19,10 +19,14 @@ N_EVAL=${N_EVAL:-100}      # first N evaluation states; a larger N_EVAL later ru
 TUNE_N=${TUNE_N:-50}
 TABLE2=${TABLE2:-1}
 TUNE=${TUNE:-1}  # 0: the paper's C and D (the report says so)
-# Labeler options are recorded in the labels file, and --resume checks them: the committed
-# docs/results/<task>/labels.h5 are still the search oracle's (the judging expert, knotlab label's
-# default, is labelling docs/results/overhand/labels_expert.h5: docs/results/README.md).
-LABEL_ARGS=${LABEL_ARGS:-"--labeler oracle"}
+# Labeler options are recorded in the labels file, and --resume checks them: each task resumes with
+# the labeler that made its committed file (its `labeler` attribute; the oracle's files predate it),
+# a task without one labels afresh with knotlab label's default, the judging expert. LABEL_ARGS
+# overrides both.
+labeler_of() {
+    [ -f "$1" ] || { echo expert; return; }
+    .venv/bin/python -c 'import sys, h5py; print(h5py.File(sys.argv[1], "r").attrs.get("labeler", "oracle"))' "$1"
+}
 
 table2=()
 [ "$TABLE2" = 1 ] || table2=(--no-table2)
@@ -34,8 +38,9 @@ for task in $TASKS; do
     if [ ! -f "runs/$task/labels.h5" ] && [ -f "docs/results/$task/labels.h5" ]; then
         cp "docs/results/$task/labels.h5" "runs/$task/labels.h5"
     fi
+    label_args=${LABEL_ARGS:-"--labeler $(labeler_of "runs/$task/labels.h5")"}
     # shellcheck disable=SC2086
-    $KNOTLAB label --auto --task "$task" --n "$N_LABELS" --resume $LABEL_ARGS
+    $KNOTLAB label --auto --task "$task" --n "$N_LABELS" --resume $label_args
     [ "$TUNE" = 0 ] || [ -f "runs/$task/tune_reactive_bias_cost.json" ] ||
         $KNOTLAB tune --task "$task" --policy reactive --features bias_cost \
             --C-grid 10,100,1000 --D-grid 1,100 --n "$TUNE_N"
