@@ -114,7 +114,8 @@ def label_set_from_db(session: Session, *, task: str | None = None, include_inco
                                      knot_after=bool(s.result_is_knot),
                                      candidates=tuple(_candidate(c) for c in s.candidates),
                                      labeler=s.labeler.name if s.labeler is not None else "",
-                                     committed_at=_iso(s.committed_at), index=s.index) for s in rows),
+                                     committed_at=_iso(s.committed_at), index=s.index, unsure=s.unsure)
+                  for s in rows),
             source="human" if execution.source.value == "human" else "oracle",
             status=execution.status.value,
             library=execution.library.name if execution.library is not None else ""))

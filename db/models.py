@@ -22,7 +22,7 @@ import enum
 from typing import Any
 
 import numpy as np
-from sqlalchemy import BigInteger, Boolean, Float, ForeignKey, Index, Integer, String, Text, UniqueConstraint
+from sqlalchemy import BigInteger, Boolean, Float, ForeignKey, Index, Integer, String, Text, UniqueConstraint, false
 from sqlalchemy.orm import Mapped, mapped_column, relationship
 
 from db.arrays import NumpyArray
@@ -163,6 +163,8 @@ class Step(Base):
     cloud_xyz: Mapped[np.ndarray] = mapped_column(NumpyArray())
     action: Mapped[str | None] = mapped_column(String(128))  # committed segment name
     result_is_knot: Mapped[bool | None] = mapped_column(Boolean)  # did the committed action tie it?
+    # Committed without claiming it is the best action: training sets no margins at this state.
+    unsure: Mapped[bool] = mapped_column(Boolean, default=False, server_default=false())
     labeler_id: Mapped[int | None] = mapped_column(ForeignKey("labelers.id", ondelete="RESTRICT"), index=True)
     created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
     committed_at: Mapped[dt.datetime | None]

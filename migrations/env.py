@@ -1,5 +1,9 @@
 """Alembic environment: the target metadata is ``db.models``; SQLite needs batch mode.
 
+Batch mode rebuilds a table (copy, drop, rename). With SQLite's foreign keys on, dropping the old
+``steps`` table would cascade into its candidates and null its failure states' step ids, so SQLite
+migrations run with foreign keys off and end with ``PRAGMA foreign_key_check``.
+
 Used programmatically by ``db.migrate`` (which may hand over an open connection in
 ``config.attributes["connection"]``) and by the ``alembic`` command with the repository's
 ``alembic.ini``.
@@ -7,9 +11,12 @@ Used programmatically by ``db.migrate`` (which may hand over an open connection 
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from logging.config import fileConfig
 
 from alembic import context
+from sqlalchemy.engine import Connection
 
 from db.models import Base
 from db.session import create_db_engine
@@ -46,19 +53,42 @@ def run_migrations_offline() -> None:
         context.run_migrations()
 
 
-def run_migrations_online() -> None:
-    connection = config.attributes.get("connection")
-    if connection is not None:
+@contextmanager
+def _sqlite_foreign_keys_off(connection: Connection) -> Iterator[None]:
+    if connection.dialect.name != "sqlite":
+        yield
+        return
+    # Outside any database transaction, where SQLite honours it (pysqlite opens none for a PRAGMA);
+    # the commit ends SQLAlchemy's autobegun one, so that the migrations get their own.
+    connection.exec_driver_sql("PRAGMA foreign_keys=OFF")
+    connection.commit()
+    try:
+        yield
+        broken = connection.exec_driver_sql("PRAGMA foreign_key_check").all()
+        if broken:
+            raise RuntimeError(f"the migration left rows whose foreign keys point nowhere: {broken[:5]}")
+    finally:
+        connection.rollback()
+        connection.exec_driver_sql("PRAGMA foreign_keys=ON")
+        connection.commit()
+
+
+def _run(connection: Connection) -> None:
+    with _sqlite_foreign_keys_off(connection):
         context.configure(connection=connection, **CONFIGURE_OPTIONS)
         with context.begin_transaction():
             context.run_migrations()
+
+
+def run_migrations_online() -> None:
+    connection = config.attributes.get("connection")
+    if connection is not None:
+        _run(connection)
         return
     engine = create_db_engine(_database_url())
     try:
         with engine.connect() as connection:
-            context.configure(connection=connection, **CONFIGURE_OPTIONS)
-            with context.begin_transaction():
-                context.run_migrations()
+            _run(connection)
     finally:
         engine.dispose()
 

@@ -115,6 +115,8 @@ def cross_validate(library: DemoLibrary, labels: LabelSet, config: TrainConfig, 
                           params=MMQEParams(C=config.C, D=config.D), feature_names=extractor.feature_names)
         for r in np.flatnonzero(fold_r == k):
             for step, state in zip(runs[r].steps, executions[r].states, strict=True):
+                if step.unsure:
+                    continue  # the labeler did not claim a best action there: nothing to agree with
                 cost_a = state.phi_am[:, cost_column]
                 pick = library.names[pick_among_cheapest(fitted.q_values(state.phi_am), cost_a, among)]
                 model_counts = model_counts.add(score_pick(step, pick, goal=goal))

@@ -90,7 +90,8 @@ class CandidateRecord:
 @dataclass(frozen=True, eq=False)
 class LabelledStep:
     """An expert's choice: at the rope ``state_l13`` (observed as ``cloud_n3`` (n, 3)) the expert
-    committed segment ``action``; ``knot_after`` says whether that tied the goal knot."""
+    committed segment ``action``; ``knot_after`` says whether that tied the goal knot. ``unsure``:
+    the expert executed it without claiming it is the best action (training sets no margins there)."""
 
     state_l13: np.ndarray
     cloud_n3: np.ndarray
@@ -100,6 +101,7 @@ class LabelledStep:
     labeler: str = ""
     committed_at: str = ""
     index: int | None = None  # step index within the execution (None: its position in the run)
+    unsure: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "state_l13", _check_state(self.state_l13, "LabelledStep"))
@@ -241,6 +243,7 @@ def write_labels(label_set: LabelSet, path: str | os.PathLike[str], *,
                     group.attrs["source"] = run.source
                     group.attrs["execution_status"] = run.status
                     group.attrs["library"] = run.library
+                    group.attrs["unsure"] = int(step.unsure)
                     pred = name
             for k, failure in enumerate(failures):
                 group = h5.create_group(f"f{k}")
@@ -317,7 +320,8 @@ def read_labels(path: str | os.PathLike[str]) -> LabelSet:
             step_obj = LabelledStep(
                 state_l13=group["rope_state"][()], cloud_n3=group["cloud_xyz"][()], action=_str(group["action"]),
                 knot_after=bool(int(group["knot"][()])), candidates=_read_candidates(group),
-                labeler=str(a["labeler"]), committed_at=str(a["committed_at"]), index=int(a["step"]))
+                labeler=str(a["labeler"]), committed_at=str(a["committed_at"]), index=int(a["step"]),
+                unsure=bool(int(a.get("unsure", 0))))  # files before the unsure mark: every step sure
             steps_by_run.setdefault(execution_id, []).append((int(a["step"]), step_obj))
             run_attrs[execution_id] = {k: a[k] for k in ("task", "seed", "source", "execution_status", "library")}
         task_filter = str(h5.attrs.get("task_filter", ""))

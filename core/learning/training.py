@@ -15,6 +15,8 @@ expert saw simulated at the state (the step's ``CandidateRecord`` s): a candidat
 lose by at least the state's largest trajectory margin, and a candidate that tied the knot as well
 as the committed one is left out of the margin constraints (both were right), so the learner is
 pushed where the expert knew a candidate was bad, not towards an arbitrary one of equals.
+A step the expert marked unsure (``LabelledStep.unsure``) gets no margin constraints, whatever the
+kind, but stays in its run's Bellman chain: its action was executed, only not claimed best.
 """
 
 from __future__ import annotations
@@ -98,7 +100,9 @@ def labelled_problem(labels: LabelSet, extractor: FeatureExtractor, *,
         for s in r.steps:
             a_star = extractor.library.index(s.action)
             margin_a = extractor.margins(s.cloud_n3, a_star)
-            if margins == "judged":
+            if s.unsure:  # no claim that a* is best; the transition still happened (Bellman chain)
+                margin_a = np.where(np.arange(len(margin_a)) == a_star, 0.0, np.nan)
+            elif margins == "judged":
                 margin_a = judged_margins(s, margin_a, extractor, goal=get_task(r.task).goal)
             states.append(LabelledState(extractor.state_features(s.cloud_n3), a_star, margin_a))
             done += 1

@@ -224,6 +224,7 @@ def commit(session: Session, ctx: LabelingContext, execution_id: int, body: Any,
     now = utcnow()
     step.action = body.segment
     step.result_is_knot = reached
+    step.unsure = body.unsure
     step.labeler_id = labeler.id
     step.committed_at = now
     session.add(next_step)
@@ -305,6 +306,7 @@ def undo(session: Session, ctx: LabelingContext, execution_id: int, body: Any, l
         session.delete(current)
         previous.action = None
         previous.result_is_knot = None
+        previous.unsure = False
         previous.labeler_id = None
         previous.committed_at = None
         ctx.simulator.drop_step(current.id)

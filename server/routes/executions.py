@@ -147,7 +147,8 @@ def get_execution(execution_id: IdPath, session: SessionDep) -> ExecutionPublic:
     if execution is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"execution {execution_id} not found")
     steps = session.execute(
-        select(Step.id, Step.index, Step.action, Step.result_is_knot, Labeler.name, Step.created_at, Step.committed_at)
+        select(Step.id, Step.index, Step.action, Step.result_is_knot, Step.unsure, Labeler.name, Step.created_at,
+               Step.committed_at)
         .outerjoin(Labeler, Step.labeler_id == Labeler.id)
         .where(Step.execution_id == execution_id)
         .order_by(Step.index)
@@ -164,12 +165,13 @@ def get_execution(execution_id: IdPath, session: SessionDep) -> ExecutionPublic:
             index=index,
             action=action,
             result_is_knot=knot,
+            unsure=unsure,
             labeler=name,
             created_at=created,
             committed_at=committed,
             n_candidates=n_candidates.get(step_id, 0),
         )
-        for step_id, index, action, knot, name, created, committed in steps
+        for step_id, index, action, knot, unsure, name, created, committed in steps
     ]
     n_committed = sum(1 for item in step_items if item.action is not None)
     return ExecutionPublic(**_summary(execution, len(step_items), n_committed), steps=step_items)

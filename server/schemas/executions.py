@@ -11,6 +11,7 @@ class StepSummary(BaseModel):
     index: int
     action: str | None = Field(description="Committed segment name; null while the step is open.")
     result_is_knot: bool | None
+    unsure: bool = Field(description="Committed as unsure: kept out of training's margin constraints.")
     labeler: str | None
     created_at: dt.datetime
     committed_at: dt.datetime | None

@@ -66,6 +66,8 @@ class CommitRequest(VersionedBody):
     step: StepIndex = Field(description="Index of the step the candidate belongs to (the current step).")
     segment: str = Field(min_length=1, max_length=128)
     candidate_id: RowId | None = Field(None, description="Optional: the candidate's id, checked to be of that step.")
+    unsure: bool = Field(False, description="Executed without claiming it is the best action: training sets no "
+                         "margins at this state (it stays in its execution's Bellman chain).")
 
 
 class StepRequest(VersionedBody):

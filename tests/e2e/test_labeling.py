@@ -109,7 +109,7 @@ def test_label_an_execution_to_the_knot_with_the_keyboard(labeling_server: LiveS
             page.keyboard.press("End")
             expect(page.locator("#replay-part")).to_have_text("pull test")
             screenshot(page, "label-pull")
-        page.keyboard.press("Enter")
+        page.keyboard.press("Shift+Enter" if index == 1 else "Enter")  # step 2 committed as unsure
     expect(page.locator("#knot-banner")).to_contain_text("Knot tied", timeout=30_000)
     expect(page.locator("#execution-status")).to_have_text("complete")
     screenshot(page, "label-knot")
@@ -118,6 +118,7 @@ def test_label_an_execution_to_the_knot_with_the_keyboard(labeling_server: LiveS
     assert [s.action for s in steps if s.action is not None] == TINY_SEGMENTS[:3]
     assert all(s.labeler is not None and s.labeler.name == "alice" for s in steps if s.action is not None)
     assert [s.result_is_knot for s in steps if s.action is not None] == [False, False, True]
+    assert [s.unsure for s in steps if s.action is not None] == [False, True, False]
 
     # The next execution in the same page: its viser view is rebound, not reloaded.
     if page.locator("#viser-frame").count():

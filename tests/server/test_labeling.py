@@ -92,8 +92,9 @@ def test_full_execution_to_the_knot(lab: TestClient, db_url: str, tmp_path: Path
             lab.post(f"/api/executions/{eid}/steps/{step}/simulate", json={"segments": [segment]}, headers=ALICE)
             wait_for_candidates(lab, eid, {segment})
         version = lab.get(f"/api/executions/{eid}").json()["version"]
-        response = lab.post(f"/api/executions/{eid}/commit",
-                            json={"step": step, "segment": segment, "expected_version": version}, headers=ALICE)
+        # Steps 1 and 2 committed as unsure (the expert executes them without claiming the best action).
+        response = lab.post(f"/api/executions/{eid}/commit", headers=ALICE,
+                            json={"step": step, "segment": segment, "expected_version": version, "unsure": step > 0})
         assert response.status_code == 200, response.text
     done = response.json()
     # The knot is there after "thread" (loose); "tighten" is not needed to reach the goal.
@@ -102,7 +103,9 @@ def test_full_execution_to_the_knot(lab: TestClient, db_url: str, tmp_path: Path
     again = lab.post(f"/api/executions/{eid}/commit", json={"step": 2, "segment": SEGMENTS[2]}, headers=ALICE)
     assert again.status_code == 409
 
-    # Undo reopens it at step 2; committing again completes it again (the candidate is simulated).
+    assert [s["unsure"] for s in lab.get(f"/api/executions/{eid}").json()["steps"]] == [False, True, True, False]
+    # Undo reopens it at step 2 (and takes back its mark); committing again, sure this time, completes it
+    # again (the candidate is simulated).
     undone = lab.post(f"/api/executions/{eid}/undo", headers=ALICE)
     assert undone.status_code == 200 and undone.json()["status"] == "in_progress" and undone.json()["step"] == 2
     assert lab.post(f"/api/executions/{eid}/commit", json={"step": 2, "segment": SEGMENTS[2]},
@@ -115,6 +118,7 @@ def test_full_execution_to_the_knot(lab: TestClient, db_url: str, tmp_path: Path
         assert row.status == "complete" and row.labeler.name == "alice" and row.library.n_segments == 4
         assert [s.action for s in steps] == [*SEGMENTS[:3], None]
         assert [s.result_is_knot for s in steps] == [False, False, True, None]
+        assert [s.unsure for s in steps] == [False, True, False, False]
         assert all(s.labeler.name == "alice" for s in steps[:3]) and steps[3].labeler is None
         for before, after in zip(steps[:-1], steps[1:], strict=True):
             chosen = next(c for c in before.candidates if c.segment_name == before.action)
@@ -137,6 +141,7 @@ def test_full_execution_to_the_knot(lab: TestClient, db_url: str, tmp_path: Path
         assert [h5[g]["action"].asstr()[()] for g in groups] == SEGMENTS[:3]
         assert [int(h5[g]["knot"][()]) for g in groups] == [0, 0, 1]
         assert h5[groups[0]].attrs["labeler"] == "alice"
+        assert [int(h5[g].attrs["unsure"]) for g in groups] == [0, 1, 0]
 
 
 def test_bad_input_concurrent_labelers_and_two_tabs(lab: TestClient, db_url: str) -> None:
@@ -158,6 +163,8 @@ def test_bad_input_concurrent_labelers_and_two_tabs(lab: TestClient, db_url: str
         (lab.post(f"/api/executions/{a}/steps/0/simulate", json={"count": 1}), 400),  # no labeler
         (lab.post(f"/api/executions/{a}/commit", json={"step": 0, "segment": SEGMENTS[0]}, headers=ALICE), 422),
         (lab.post(f"/api/executions/{a}/commit", json={"step": 0, "segment": "nope"}, headers=ALICE), 404),
+        (lab.post(f"/api/executions/{a}/commit", json={"step": 0, "segment": SEGMENTS[0], "unsure": "perhaps"},
+                  headers=ALICE), 422),
         (lab.post(f"/api/executions/{a}/commit", json={"step": 1, "segment": SEGMENTS[0]}, headers=ALICE), 404),
         (lab.post(f"/api/executions/{a}/commit", json={"step": 0, "segment": SEGMENTS[0], "expected_version": 99},
                   headers=ALICE), 409),

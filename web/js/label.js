@@ -98,7 +98,7 @@ const api = {
   start: (task, seed, from) => post("/api/executions", { task, ...(seed === null ? {} : { seed }), ...(from ? { initial_state_from: from } : {}) }),
   current: (id) => get(`/api/executions/${id}/current`),
   simulate: (id, step, count) => post(`/api/executions/${id}/steps/${step}/simulate`, { count }),
-  commit: (id, step, segment, candidateId) => post(`/api/executions/${id}/commit`, { step, segment, candidate_id: candidateId ?? null, ...versioned() }),
+  commit: (id, step, segment, candidateId, unsure) => post(`/api/executions/${id}/commit`, { step, segment, candidate_id: candidateId ?? null, unsure, ...versioned() }),
   failure: (id, step) => post(`/api/executions/${id}/failure`, { step, ...versioned() }),
   undo: (id) => post(`/api/executions/${id}/undo`, versioned()),
   skip: (id) => post(`/api/executions/${id}/skip`, versioned()),
@@ -224,7 +224,7 @@ function updateButtons() {
   const cur = state.current;
   const open = Boolean(cur) && cur.status === "in_progress";
   const c = selectedCandidate();
-  $("commit").disabled = state.busy || !open || !c || c.status !== "done" || Boolean(c.failure);
+  $("commit").disabled = $("commit-unsure").disabled = state.busy || !open || !c || c.status !== "done" || Boolean(c.failure);
   for (const id of ["failure", "skip", "resample", "more"]) $(id).disabled = state.busy || !open;
   $("undo").disabled = state.busy || !cur || !cur.canUndo;
 }
@@ -414,16 +414,18 @@ async function act(what, fn, { confirmText } = {}) {
   }
 }
 
-async function commit() {
+// unsure: the candidate is executed, but the expert does not claim it is the best one (training
+// sets no margins at that state).
+async function commit({ unsure = false } = {}) {
   const cur = state.current;
   const c = selectedCandidate();
   if (!cur || cur.status !== "in_progress") return;
   if (!c) { say("select a candidate first (j/k or 1–9)"); return; }
   if (c.status !== "done") { say(`${c.segment} is not simulated yet`); return; }
   if (c.failure) { say(`${c.segment} ends in ${c.failure}: choose another candidate, or mark the state a failure (f)`, "error"); return; }
-  const result = await act("commit", () => api.commit(cur.id, cur.stepIndex, c.segment, c.id));
+  const result = await act("commit", () => api.commit(cur.id, cur.stepIndex, c.segment, c.id, unsure));
   if (result !== undefined) {
-    say(`committed ${c.segment} at step ${cur.stepIndex + 1}`, "good");
+    say(`committed ${c.segment} at step ${cur.stepIndex + 1}${unsure ? " as unsure (kept out of training)" : ""}`, "good");
     apply(result);
   }
 }
@@ -521,7 +523,7 @@ const KEYS = {
   ArrowRight: (e) => player.step(e.shiftKey ? 10 : 1),
   Home: () => player.seek(0),
   End: () => player.seek(Infinity),
-  Enter: () => commit(),
+  Enter: (e) => commit({ unsure: e.shiftKey }),
   f: () => markFailure(),
   u: () => undo(),
   s: () => skip(),
@@ -569,7 +571,8 @@ function onKey(event) {
 async function main() {
   document.addEventListener("keydown", onKey);
   $("start-form").addEventListener("submit", startExecution);
-  $("commit").addEventListener("click", commit);
+  $("commit").addEventListener("click", () => commit());
+  $("commit-unsure").addEventListener("click", () => commit({ unsure: true }));
   $("failure").addEventListener("click", markFailure);
   $("undo").addEventListener("click", undo);
   $("skip").addEventListener("click", skip);

@@ -60,3 +60,15 @@ def test_files_written_before_the_pull_test_read_with_no_verdict(tmp_path: Path)
     with h5py.File(path, "a") as h5:
         del h5["0-00"]["candidates"]["pull_verdict"]
     assert [c.pull_verdict for c in read_labels(path).runs[0].steps[0].candidates] == ["", ""]
+
+
+def test_an_unsure_step_round_trips_and_older_files_read_as_sure(tmp_path: Path) -> None:
+    rng = np.random.default_rng(2)
+    sure, unsure = _step(rng, "demo0-seg00", False), _step(rng, "demo0-seg01", True)
+    unsure = LabelledStep(unsure.state_l13, unsure.cloud_n3, unsure.action, True, unsure.candidates, unsure=True)
+    path = write_labels(LabelSet((LabelledRun(0, "overhand", 1, (sure, unsure)),), (), "overhand"),
+                        tmp_path / "labels.h5")
+    assert [s.unsure for s in read_labels(path).runs[0].steps] == [False, True]
+    with h5py.File(path, "a") as h5:
+        del h5["0-01"].attrs["unsure"]
+    assert [s.unsure for s in read_labels(path).runs[0].steps] == [False, False]
