@@ -54,8 +54,11 @@ def session_value(token: str) -> str:
 
 
 def host_name(host_header: str) -> str:
-    """The name in a Host header, without its port (``[::1]:8000`` -> ``::1``)."""
-    return urlsplit(f"//{host_header}").hostname or ""
+    """The name in a Host header, without its port (``[::1]:8000`` -> ``::1``); "" if malformed."""
+    try:
+        return urlsplit(f"//{host_header}").hostname or ""
+    except ValueError:  # e.g. an unclosed IPv6 bracket
+        return ""
 
 
 def check_access(settings: Settings, *, client_host: str | None, host_header: str | None, bearer: str | None,

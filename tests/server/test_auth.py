@@ -32,6 +32,7 @@ def test_a_foreign_host_name_is_refused_without_a_configured_token(client) -> No
     rebound = client.get("/api/jobs", headers={"host": "evil.example:8000"})
     assert rebound.status_code == 403 and "loopback name" in rebound.json()["detail"]
     assert client.post("/api/labelers", json={"name": "eve"}, headers={"host": "evil.example"}).status_code == 403
+    assert client.get("/api/jobs", headers={"host": "[::1"}).status_code == 403  # malformed: refused, not a 500
     for own_name in ("localhost:8000", "127.0.0.1", "[::1]:8000"):
         assert client.get("/api/jobs", headers={"host": own_name}).status_code == 200
 
