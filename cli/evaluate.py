@@ -80,6 +80,7 @@ def evaluate_to_file(task: str, kind: str, library_path: str, model_path: str | 
         model_json = Path(model_path).read_text(encoding="utf-8")
     # keyed by the code and files as they are when the episodes start (edits during a run must not relabel it)
     key = evaluation_key(task, kind, library_path, model_path, states_name, width=width, depth=depth)
+    revision = git_revision()
     spec = PolicySpec(kind, library_path, model_json, width=width, depth=depth)  # type: ignore[arg-type]
     bar = common.progress_bar(len(states), f"{spec.label} {task} {states_name}", "episode")
     wins = [0]
@@ -94,7 +95,7 @@ def evaluate_to_file(task: str, kind: str, library_path: str, model_path: str | 
                           indices=indices, states_name=states_name, model_path=model_path)
     finally:
         bar.close()
-    result = dataclasses.replace(result, extra={**result.extra, "key": key, "git_revision": git_revision()})
+    result = dataclasses.replace(result, extra={**result.extra, "key": key, "git_revision": revision})
     out.parent.mkdir(parents=True, exist_ok=True)
     write_result(result, out)
     print(f"{spec.label} on {task} {states_name} ({len(states)} episodes): {result.summary} "

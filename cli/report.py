@@ -65,6 +65,7 @@ def _report(args: argparse.Namespace, executor: Executor) -> int:
     from core.learning.training import subsets
     from core.provenance import cpu_level, git_revision, sha256_file
 
+    revision = f"{git_revision()}, CPU {cpu_level()}"  # the code the evaluations start with
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     tasks = args.task or ["overhand", "figure_eight"]
@@ -135,7 +136,7 @@ def _report(args: argparse.Namespace, executor: Executor) -> int:
                 table2[task]["all"] = [table1[task]["reactive"]]
     command = "knotlab " + " ".join(shlex.quote(a) for a in getattr(args, "argv", []))
     md = render_report(tasks, table1, table2, notes, command=command, sources=sources,
-                       revision=f"{git_revision()}, CPU {cpu_level()}")
+                       revision=revision)
     (out_dir / "README.md").write_text(md, encoding="utf-8")
     plot_tables(out_dir, tasks, table1, table2, n_executions)
     print(f"wrote {out_dir / 'README.md'} and plots")

@@ -76,6 +76,7 @@ def parse_sizes(value: str) -> list[int | None]:
 def run_study(args: argparse.Namespace) -> int:
     from core.provenance import cpu_level, git_revision
 
+    revision = f"{git_revision()}, CPU {cpu_level()}"  # the code the evaluations start with
     if args.states == "eval":
         raise CliError("the study never uses the evaluation split (the report's tables do): "
                        "--states holdout or seed:S")
@@ -97,7 +98,7 @@ def run_study(args: argparse.Namespace) -> int:
     command = "knotlab " + " ".join(shlex.quote(a) for a in getattr(args, "argv", []))
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(render_study(sections, command=command, revision=f"{git_revision()}, CPU {cpu_level()}",
+    out.write_text(render_study(sections, command=command, revision=revision,
                                 C=args.C, D=args.D, margins=args.margins), encoding="utf-8")
     plot_learning_curves(out.with_suffix(".png"), sections)
     print(f"wrote {out} and {out.with_suffix('.png')}")
