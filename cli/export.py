@@ -23,6 +23,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     labels.add_argument("--out", required=True, type=Path, metavar="FILE", help="HDF5 file to write")
     labels.add_argument("--task", default=None, help="only this task (default: all)")
     labels.add_argument("--complete-only", action="store_true", help="only executions that ended in the knot")
+    labels.add_argument("--reviewed", choices=("all", "accepted", "not_rejected"), default="all",
+                        help="all steps (default); accepted: only steps a second labeller accepted; not_rejected: "
+                        "all but the rejected ones (an execution is cut at its first excluded step)")
     labels.set_defaults(func=run_labels)
     library = what.add_parser("library", help="a demonstration library (the shipped one of a task, or FILE)")
     source = library.add_mutually_exclusive_group(required=True)
@@ -68,7 +71,8 @@ def run_labels(args: argparse.Namespace) -> int:
     engine = create_db_engine(url)
     try:
         with create_session_factory(engine)() as session:
-            summary = export_labels(session, args.out, task=args.task, include_incomplete=not args.complete_only)
+            summary = export_labels(session, args.out, task=args.task, include_incomplete=not args.complete_only,
+                                    reviewed=args.reviewed)
     finally:
         engine.dispose()
     print(

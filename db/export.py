@@ -13,7 +13,7 @@ File layout (``FORMAT_VERSION`` 1)::
         candidates/ segment (str), rank, registration_cost, sim_status (str), knot_type (str,
                     "" = unknown), n_crossings (-1 = unknown), failure_cause (str)
         attrs: execution_id, step, task, seed (-1 = none), labeler, committed_at, source,
-               execution_status, library
+               execution_status, library, unsure, review ("accepted", "rejected", "" = unreviewed)
     /f{k}                  failure states, k = 0, 1, ... in id order
         cloud_xyz (n, 3), rope_state
         attrs: failure_id, task, execution_id (-1 = none), step (-1 = none), labeler, created_at
@@ -48,6 +48,7 @@ from core.learning.labels import (
 )
 from core.learning.labels import step_group_name as step_group_name
 from db.models import Candidate, Execution, ExecutionStatus, FailureState, Step
+from db.reviews import ReviewFilter, ReviewState, keeps, review_states
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "LabelExportSummary", "export_labels", "label_set_from_db", "step_group_name"]
 
@@ -72,6 +73,9 @@ def _candidate(c: Candidate) -> CandidateRecord:
                            pull_verdict="" if c.pull_verdict is None else json.dumps(c.pull_verdict, sort_keys=True))
 
 
+_REVIEW_ATTR: dict[ReviewState, str] = {"accepted": "accepted", "rejected": "rejected", "unreviewed": ""}
+
+
 def _labelled_steps(session: Session, *, task: str | None, include_incomplete: bool) -> list[Step]:
     query = (
         select(Step)
@@ -91,9 +95,29 @@ def _labelled_steps(session: Session, *, task: str | None, include_incomplete: b
     return list(session.scalars(query).unique())
 
 
-def label_set_from_db(session: Session, *, task: str | None = None, include_incomplete: bool = True) -> LabelSet:
-    """Every committed step (of ``task``, or all tasks) and the failure states as ``core.learning.labels`` objects."""
+def _reviewed_prefix(rows: list[Step], states: dict[int, ReviewState], reviewed: ReviewFilter) -> list[Step]:
+    """The steps of one execution up to (not including) the first one ``reviewed`` excludes."""
+    kept = []
+    for step in rows:
+        if not keeps(reviewed, states.get(step.id, "unreviewed")):
+            break
+        kept.append(step)
+    return kept
+
+
+def label_set_from_db(session: Session, *, task: str | None = None, include_incomplete: bool = True,
+                      reviewed: ReviewFilter = "all") -> LabelSet:
+    """Every committed step (of ``task``, or all tasks) and the failure states as ``core.learning.labels`` objects.
+
+    ``reviewed`` (``db.reviews``): "all" steps, only "accepted" ones, or all but the rejected ones
+    ("not_rejected"). An execution is cut at its first excluded step, keeping the prefix before it:
+    the Bellman chain links consecutive steps, so a chain with a hole would equate the Q-values of
+    states that are not one action apart. A cut run's last kept step did not tie the knot, so it no
+    longer reaches the goal (``LabelledRun.reached_goal`` False: chain equalities only), whatever
+    its ``status``; an execution whose first step is excluded is left out.
+    """
     steps = _labelled_steps(session, task=task, include_incomplete=include_incomplete)
+    states = review_states(session, (s.id for s in steps))
     failure_query = select(FailureState).options(joinedload(FailureState.labeler)).order_by(FailureState.id)
     if task is not None:
         failure_query = failure_query.where(FailureState.task == task)
@@ -106,7 +130,10 @@ def label_set_from_db(session: Session, *, task: str | None = None, include_inco
     for step in steps:
         by_execution.setdefault(step.execution_id, []).append(step)
     runs = []
-    for execution_id, rows in by_execution.items():
+    for execution_id, all_rows in by_execution.items():
+        rows = _reviewed_prefix(all_rows, states, reviewed)
+        if not rows:
+            continue
         execution = rows[0].execution
         runs.append(LabelledRun(
             execution_id=execution_id, task=execution.task, seed=execution.seed,
@@ -114,7 +141,8 @@ def label_set_from_db(session: Session, *, task: str | None = None, include_inco
                                      knot_after=bool(s.result_is_knot),
                                      candidates=tuple(_candidate(c) for c in s.candidates),
                                      labeler=s.labeler.name if s.labeler is not None else "",
-                                     committed_at=_iso(s.committed_at), index=s.index, unsure=s.unsure)
+                                     committed_at=_iso(s.committed_at), index=s.index, unsure=s.unsure,
+                                     review=_REVIEW_ATTR[states.get(s.id, "unreviewed")])
                   for s in rows),
             source="human" if execution.source.value == "human" else "oracle",
             status=execution.status.value,
@@ -135,14 +163,15 @@ def export_labels(
     *,
     task: str | None = None,
     include_incomplete: bool = True,
+    reviewed: ReviewFilter = "all",
 ) -> LabelExportSummary:
     """Write every committed step (of ``task``, or all tasks) and the failure states to ``out_path``.
 
     ``include_incomplete=False`` keeps only executions that ended in the knot; by default steps
     of in-progress, failed and abandoned executions are exported too (each step is still an
-    expert's choice) and ``execution_status`` tells them apart.
+    expert's choice) and ``execution_status`` tells them apart. ``reviewed``: as ``label_set_from_db``.
     """
-    label_set = label_set_from_db(session, task=task, include_incomplete=include_incomplete)
+    label_set = label_set_from_db(session, task=task, include_incomplete=include_incomplete, reviewed=reviewed)
     path = write_labels(label_set, out_path)
     return LabelExportSummary(path=path, n_executions=sum(1 for r in label_set.runs if r.steps),
                               n_steps=label_set.n_steps, n_failures=len(label_set.all_failures))

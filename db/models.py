@@ -45,6 +45,8 @@ __all__ = [
     "Library",
     "RERUNNABLE_JOB_STATUSES",
     "Step",
+    "StepReview",
+    "ReviewVerdict",
     "TrainedModel",
 ]
 
@@ -66,6 +68,11 @@ class CandidateStatus(enum.StrEnum):
     RUNNING = "running"
     DONE = "done"
     ERROR = "error"
+
+
+class ReviewVerdict(enum.StrEnum):
+    ACCEPTED = "accepted"
+    REJECTED = "rejected"
 
 
 class JobStatus(enum.StrEnum):
@@ -177,6 +184,36 @@ class Step(Base):
         cascade="all, delete-orphan",
         passive_deletes=True,
     )
+    reviews: Mapped[list[StepReview]] = relationship(
+        back_populates="step",
+        order_by="StepReview.id",
+        cascade="all, delete-orphan",
+        passive_deletes=True,
+    )
+
+
+REVIEW_REASON_MAX = 2000  # characters; a reason is a sentence or two, not an essay
+
+
+class StepReview(Base):
+    """A second labeller's verdict on a committed step (never the step's own labeller's).
+
+    One row per (step, reviewer): reviewing again replaces the verdict. A rejection carries a reason.
+    """
+
+    __tablename__ = "step_reviews"
+    __table_args__ = (UniqueConstraint("step_id", "reviewer_id"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    step_id: Mapped[int] = mapped_column(ForeignKey("steps.id", ondelete="CASCADE"))
+    reviewer_id: Mapped[int] = mapped_column(ForeignKey("labelers.id", ondelete="RESTRICT"), index=True)
+    verdict: Mapped[ReviewVerdict] = mapped_column(str_enum(ReviewVerdict))
+    reason: Mapped[str | None] = mapped_column(String(REVIEW_REASON_MAX))
+    created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+    updated_at: Mapped[dt.datetime] = mapped_column(default=utcnow, onupdate=utcnow)
+
+    step: Mapped[Step] = relationship(back_populates="reviews")
+    reviewer: Mapped[Labeler] = relationship()
 
 
 class Candidate(Base):

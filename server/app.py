@@ -40,7 +40,19 @@ from server.labeling.libraries import LibraryRegistry, default_library_paths
 from server.labeling.prepared import Preparer
 from server.labeling.simulator import SimulationService, reset_running
 from server.labeling.task_info import task_info
-from server.routes import evaluations, executions, exports, health, jobs, labelers, models, session, tasks, viewer
+from server.routes import (
+    evaluations,
+    executions,
+    exports,
+    health,
+    jobs,
+    labelers,
+    models,
+    reviews,
+    session,
+    tasks,
+    viewer,
+)
 from server.routes.pages import mount_pages
 from server.settings import Settings, settings_from_env
 from server.version import VERSION
@@ -59,6 +71,7 @@ OPENAPI_TAGS = [
     {"name": "jobs", "description": "Background jobs (train, evaluate, auto_label): progress, cancel, rerun."},
     {"name": "models", "description": "Trained MMQE models."},
     {"name": "evaluations", "description": "Benchmark evaluations of policies."},
+    {"name": "reviews", "description": "A second labeller accepts or rejects committed steps; the review queue."},
     {"name": "exports", "description": "Dataset downloads (HDF5)."},
     {"name": "viewer", "description": "The viser 3-D viewer: URL to embed, client binding, replay playback."},
 ]
@@ -160,7 +173,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     install_log_redaction(settings)  # no token in the server's log, uvicorn's access log included
     install_error_handlers(app)
     app.include_router(health.router, prefix=API_PREFIX)
-    for module in (session, tasks, labelers, executions, jobs, models, evaluations, exports, viewer):
+    for module in (session, tasks, labelers, executions, reviews, jobs, models, evaluations, exports, viewer):
         app.include_router(
             module.router,
             prefix=API_PREFIX,

@@ -18,7 +18,8 @@ The file layout is the app's export layout (``FORMAT_VERSION`` 1), so files writ
                     (str: JSON of core.sim.pull.PullVerdict.to_dict(), "" = not pulled; absent in
                     files written before the pull test: read as "")
         attrs: execution_id, step, task, seed (-1 = none), labeler, committed_at, source,
-               execution_status, library
+               execution_status, library, unsure (0/1; absent before the mark: 0), review (a second
+               labeller's verdict: "accepted", "rejected", "" = unreviewed; absent in older files: "")
     /f{k}                  failure states, k = 0, 1, ... in the order given to the writer
         cloud_xyz (n, 3), rope_state (l, 13)
         attrs: failure_id, task, execution_id (-1 = none), step (-1 = none), labeler, created_at
@@ -91,7 +92,8 @@ class CandidateRecord:
 class LabelledStep:
     """An expert's choice: at the rope ``state_l13`` (observed as ``cloud_n3`` (n, 3)) the expert
     committed segment ``action``; ``knot_after`` says whether that tied the goal knot. ``unsure``:
-    the expert executed it without claiming it is the best action (training sets no margins there)."""
+    the expert executed it without claiming it is the best action (training sets no margins there).
+    ``review``: the step's review state when exported ("accepted", "rejected", "" = unreviewed)."""
 
     state_l13: np.ndarray
     cloud_n3: np.ndarray
@@ -102,6 +104,7 @@ class LabelledStep:
     committed_at: str = ""
     index: int | None = None  # step index within the execution (None: its position in the run)
     unsure: bool = False
+    review: str = ""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "state_l13", _check_state(self.state_l13, "LabelledStep"))
@@ -244,6 +247,7 @@ def write_labels(label_set: LabelSet, path: str | os.PathLike[str], *,
                     group.attrs["execution_status"] = run.status
                     group.attrs["library"] = run.library
                     group.attrs["unsure"] = int(step.unsure)
+                    group.attrs["review"] = step.review
                     pred = name
             for k, failure in enumerate(failures):
                 group = h5.create_group(f"f{k}")
@@ -321,7 +325,8 @@ def read_labels(path: str | os.PathLike[str]) -> LabelSet:
                 state_l13=group["rope_state"][()], cloud_n3=group["cloud_xyz"][()], action=_str(group["action"]),
                 knot_after=bool(int(group["knot"][()])), candidates=_read_candidates(group),
                 labeler=str(a["labeler"]), committed_at=str(a["committed_at"]), index=int(a["step"]),
-                unsure=bool(int(a.get("unsure", 0))))  # files before the unsure mark: every step sure
+                unsure=bool(int(a.get("unsure", 0))),  # files before the unsure mark: every step sure
+                review=str(a.get("review", "")))  # files before reviews: unreviewed
             steps_by_run.setdefault(execution_id, []).append((int(a["step"]), step_obj))
             run_attrs[execution_id] = {k: a[k] for k in ("task", "seed", "source", "execution_status", "library")}
         task_filter = str(h5.attrs.get("task_filter", ""))

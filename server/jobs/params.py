@@ -32,6 +32,9 @@ class TrainParams(BaseModel):
     C: float = Field(100.0, gt=0, description="Weight of the margin slacks.")
     D: float = Field(1.0, ge=0, description="Weight of the Bellman residuals.")
     source: Literal["all", "human", "oracle"] = Field("all", description="Whose labels to train on.")
+    reviewed: Literal["all", "accepted", "not_rejected"] = Field(
+        "all", description="all labels; accepted: only steps a second labeller accepted; not_rejected: all but the "
+        "rejected ones (an execution is cut at its first excluded step, keeping only chain equalities).")
     subset_size: int | None = Field(None, ge=1, description="Train on a random subset of this many executions.")
     subset_seed: int = Field(0, ge=0)
     n_landmarks: int = Field(70, ge=1, le=1000, description="Landmark states (landmark feature sets only).")

@@ -55,13 +55,14 @@ def train(params: dict[str, Any], progress: ProgressReporter) -> dict[str, Any]:
     p = TrainParams.model_validate(params)
     progress(0.0, "reading the labels")
     with progress.session_factory() as session:
-        labels = label_set_from_db(session, task=p.task, include_incomplete=False)
+        labels = label_set_from_db(session, task=p.task, include_incomplete=False, reviewed=p.reviewed)
         failure_source = _source_of_failures(session, labels)
         runs = [r for r in labels.runs if r.steps and (p.source == "all" or r.source == p.source)]
         failures = tuple(f for f in labels.failures if p.source == "all" or failure_source[f.failure_id] == p.source)
         if not runs:
             which = "" if p.source == "all" else f"{p.source}-labelled "
-            raise JobError(f"no complete {which}{p.task} executions to train on: label some first")
+            kept = "" if p.reviewed == "all" else f" with {p.reviewed.replace('_', ' ')} first steps"
+            raise JobError(f"no complete {which}{p.task} executions{kept} to train on: label some first")
         # The library most of these labels were made against (features are per library segment).
         library_ids = dict(session.execute(
             select(Execution.id, Execution.library_id).where(Execution.id.in_([r.execution_id for r in runs]))).all())
@@ -100,13 +101,15 @@ def train(params: dict[str, Any], progress: ProgressReporter) -> dict[str, Any]:
     execution_ids = [r.execution_id for r in usable]
     failure_ids = [f.failure_id for f in failures]
     suffix = f"_n{p.subset_size}_s{p.subset_seed}" if p.subset_size is not None else ""
-    name = f"{p.task} {p.features} C={p.C:g} D={p.D:g}{suffix} ({p.source})"
+    reviewed = "" if p.reviewed == "all" else f", {p.reviewed}"
+    name = f"{p.task} {p.features} C={p.C:g} D={p.D:g}{suffix} ({p.source}{reviewed})"
     with progress.session_factory() as session:
         row = TrainedModel(
             name=name[:128], task=p.task, feature_set=p.features, C=p.C, D=p.D,
             weights=np.asarray(model.weights_m, np.float64),
             parameters={"train_params": p.model_dump(mode="json"), "qmodel": model.to_dict()},
             label_snapshot={"execution_ids": execution_ids, "failure_state_ids": failure_ids, "source": p.source,
+                            "reviewed": p.reviewed, "n_steps_per_execution": [len(r.steps) for r in usable],
                             "subset": subset, "skipped_execution_ids": skipped},
             n_labelled_steps=label_set.n_steps, library_id=lib.row_id, job_id=progress.job_id,
             provenance=_provenance(),

@@ -18,6 +18,7 @@ from starlette.background import BackgroundTask
 
 from db.export import export_labels
 from db.models import Execution, FailureState
+from db.reviews import ReviewFilter
 from server.deps import SessionDep
 from server.errors import error_responses
 from server.labeling.task_info import known_tasks
@@ -48,6 +49,9 @@ def export_labels_h5(
     session: SessionDep,
     task: Annotated[str | None, Query(max_length=64, description="Only this task (default: all).")] = None,
     complete_only: Annotated[bool, Query(description="Only executions that ended in the knot.")] = False,
+    reviewed: Annotated[ReviewFilter, Query(description="all steps; accepted: only steps a second labeller accepted "
+                                            "(and none rejected); not_rejected: all but the rejected ones. An "
+                                            "execution is cut at its first excluded step.")] = "all",
 ) -> FileResponse:
     if task is not None:
         _check_task(session, task)
@@ -55,7 +59,7 @@ def export_labels_h5(
     os.close(handle)
     path = Path(name)
     try:
-        export_labels(session, path, task=task, include_incomplete=not complete_only)
+        export_labels(session, path, task=task, include_incomplete=not complete_only, reviewed=reviewed)
     except BaseException:
         path.unlink(missing_ok=True)
         raise

@@ -10,7 +10,7 @@ from alembic.runtime.migration import MigrationContext
 from sqlalchemy import inspect, select, text
 
 from db.migrate import current_revision, downgrade, head_revision, upgrade_to_head
-from db.models import Base, Candidate
+from db.models import Base, Candidate, Labeler, ReviewVerdict, Step, StepReview
 from db.session import create_db_engine, create_session_factory
 from tests.db.sample_data import populate
 
@@ -149,3 +149,30 @@ def _columns(url: str, table: str) -> list[dict]:
         return list(inspect(engine).get_columns(table))
     finally:
         engine.dispose()
+
+
+def test_0006_adds_the_step_reviews_and_downgrading_drops_only_them(tmp_path: Path) -> None:
+    """Reviews refer to steps (ON DELETE CASCADE) and labellers; dropping the table keeps both."""
+    url = f"sqlite:///{tmp_path / 'm.db'}"
+    upgrade_to_head(url)
+    engine = create_db_engine(url)
+    try:
+        with create_session_factory(engine)() as session:
+            populate(session)
+            step, other = session.scalars(select(Step).where(Step.action.is_not(None)).limit(2)).all()
+            bob = session.scalars(select(Labeler).where(Labeler.name == "bob")).one()
+            session.add_all([StepReview(step_id=step.id, reviewer_id=bob.id, verdict=ReviewVerdict.REJECTED,
+                                        reason="wrong end"),
+                             StepReview(step_id=other.id, reviewer_id=bob.id, verdict=ReviewVerdict.ACCEPTED)])
+            session.commit()
+            session.delete(step)  # the app's engine enforces foreign keys: the step's review goes with it
+            session.commit()
+            assert [r.step_id for r in session.scalars(select(StepReview))] == [other.id]
+    finally:
+        engine.dispose()
+    steps = "SELECT id, execution_id, \"index\", action FROM steps ORDER BY id"
+    before = _rows(url, steps)
+    downgrade(url, "0005")
+    assert "step_reviews" not in _tables(url) and _rows(url, steps) == before
+    upgrade_to_head(url)
+    assert _rows(url, "SELECT count(*) FROM step_reviews") == [(0,)] and _diffs(url) == []

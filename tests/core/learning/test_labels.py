@@ -72,3 +72,17 @@ def test_an_unsure_step_round_trips_and_older_files_read_as_sure(tmp_path: Path)
     with h5py.File(path, "a") as h5:
         del h5["0-01"].attrs["unsure"]
     assert [s.unsure for s in read_labels(path).runs[0].steps] == [False, False]
+
+
+def test_review_states_round_trip_and_older_files_read_as_unreviewed(tmp_path: Path) -> None:
+    rng = np.random.default_rng(3)
+    steps = [_step(rng, f"demo0-seg0{k}", k == 2) for k in range(3)]
+    reviewed = [LabelledStep(s.state_l13, s.cloud_n3, s.action, s.knot_after, s.candidates, review=review)
+                for s, review in zip(steps, ("accepted", "rejected", ""), strict=True)]
+    path = write_labels(LabelSet((LabelledRun(0, "overhand", 1, tuple(reviewed)),), (), "overhand"),
+                        tmp_path / "labels.h5")
+    assert [s.review for s in read_labels(path).runs[0].steps] == ["accepted", "rejected", ""]
+    with h5py.File(path, "a") as h5:
+        for name in ("0-00", "0-01"):
+            del h5[name].attrs["review"]
+    assert [s.review for s in read_labels(path).runs[0].steps] == ["", "", ""]
