@@ -1,5 +1,6 @@
 """The browser pages: ``/`` and ``/dashboard`` (research dashboard), ``/label`` (labeling page;
-deep links ``/label?execution=ID&step=N``) and their assets under ``/static`` (``web/``).
+deep links ``/label?execution=ID&step=N``), ``/review`` (a second labeller's review queue; deep links
+``/review?execution=ID&step=N``) and their assets under ``/static`` (``web/``).
 
 The pages are static files: they hold no data and need no token. A token the user opened them with
 (``#token=``, or ``?token=``) is traded once for the session cookie (``POST /api/session``,
@@ -42,6 +43,11 @@ def dashboard() -> FileResponse:
 @router.get("/label")
 def label() -> FileResponse:
     return _page("label.html")
+
+
+@router.get("/review")
+def review() -> FileResponse:
+    return _page("review.html")
 
 
 class _RevalidatedStatic(StaticFiles):

@@ -46,6 +46,17 @@ async function refreshLabels() {
   );
   if (!recent.length) document.querySelector("#executions-table tbody").append(el("tr", {}, el("td", { colspan: 7, class: "empty" }, "No executions yet.")));
   refreshExportTasks();
+  await refreshReviewCounts();
+}
+
+async function refreshReviewCounts() {
+  // Accepted / rejected / unreviewed committed steps per task (GET /api/reviews/counts).
+  const counts = await get("/api/reviews/counts");
+  const cols = ["accepted", "rejected", "unreviewed"];
+  document.querySelector("#reviews-table tbody").replaceChildren(...(counts.length
+    ? counts.map((c) => el("tr", { dataset: { task: c.task } }, el("td", {}, c.task),
+      ...cols.map((k) => el("td", { class: "num", dataset: { count: k } }, c[k]))))
+    : [el("tr", {}, el("td", { colspan: 4, class: "empty" }, "No committed steps yet."))]));
 }
 
 // ---------------------------------------------------------------- jobs
@@ -297,7 +308,8 @@ function refreshExportTasks() {
 function updateExportLink() {
   const task = document.getElementById("export-task").value;
   const complete = document.getElementById("export-complete").checked;
-  document.getElementById("export-labels").href = authUrl("/api/exports/labels.h5", { task: task || null, complete_only: complete ? "true" : null });
+  const reviewed = document.getElementById("export-reviewed").value;
+  document.getElementById("export-labels").href = authUrl("/api/exports/labels.h5", { task: task || null, complete_only: complete ? "true" : null, reviewed: reviewed === "all" ? null : reviewed });
 }
 
 async function loadTasks() {
@@ -336,6 +348,7 @@ async function main() {
   document.getElementById("job-kind").addEventListener("change", renderParams);
   document.getElementById("export-task").addEventListener("change", updateExportLink);
   document.getElementById("export-complete").addEventListener("change", updateExportLink);
+  document.getElementById("export-reviewed").addEventListener("change", updateExportLink);
   await setupIdentity(document.getElementById("identity"));
   refreshHealth();
   await guard(refreshResults, "results")();
