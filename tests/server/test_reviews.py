@@ -5,7 +5,9 @@ nothing stored). On the sample rows: overhand e1 (alice, complete, 3 steps), e2 
 
 from __future__ import annotations
 
+import argparse
 import io
+from pathlib import Path
 from typing import Any
 
 import h5py
@@ -13,6 +15,7 @@ import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import func, select
 
+from cli import export as export_cli
 from db.export import label_set_from_db
 from db.models import StepReview, TrainedModel
 from tests.db.sample_data import populate
@@ -195,3 +198,21 @@ def test_the_train_job_trains_on_the_reviewed_labels_only(sample) -> None:  # ty
     bad = client.post("/api/jobs", headers=ALICE, json={"kind": "train", "params": {"task": "overhand",
                                                                                     "reviewed": "some"}})
     assert bad.status_code == 422 and "reviewed" in bad.json()["detail"]
+
+
+def test_cli_export_labels_takes_the_reviewed_filter(sample, db_url: str, tmp_path: Path,  # type: ignore[no-untyped-def]
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    client, (_, _, e3) = sample
+    assert _review(client, e3, 0, ALICE, "accepted").status_code == 200
+    assert _review(client, e3, 1, ALICE, "rejected", "drops the loop").status_code == 200
+    parser = argparse.ArgumentParser(prog="knotlab")
+    export_cli.register(parser.add_subparsers(dest="command", required=True))
+    out = tmp_path / "accepted.h5"
+    args = parser.parse_args(["export", "labels", "--db", db_url, "--out", str(out), "--reviewed", "accepted"])
+    assert args.func(args) == 0
+    assert "1 labelled steps from 1 executions" in capsys.readouterr().out
+    with h5py.File(out, "r") as h5:
+        assert [name for name in h5 if not name.startswith("f")] == [f"{e3}-00"]
+        assert h5[f"{e3}-00"].attrs["review"] == "accepted"
+    with pytest.raises(SystemExit):
+        parser.parse_args(["export", "labels", "--db", db_url, "--out", str(out), "--reviewed", "some"])
