@@ -171,6 +171,10 @@ def test_export_link_downloads_hdf5(server: LiveServer, new_page: PageFactory) -
     expect(page.locator("#export-task option[value=overhand]")).to_have_count(1)
     page.select_option("#export-task", "overhand")
     href = page.locator("#export-labels").get_attribute("href")
-    assert href is not None and "task=overhand" in href
+    assert href is not None and "task=overhand" in href and "reviewed" not in href  # default: every step
+    page.select_option("#export-reviewed", "accepted")
+    accepted = page.locator("#export-labels").get_attribute("href")
+    assert accepted is not None and "task=overhand" in accepted and "reviewed=accepted" in accepted
+    page.select_option("#export-reviewed", "all")
     response = httpx.get(href, timeout=30)
     assert response.status_code == 200 and response.content[:8] == b"\x89HDF\r\n\x1a\n"
