@@ -26,7 +26,7 @@ import logging
 import secrets
 from typing import Any
 
-from sqlalchemy import func, select
+from sqlalchemy import delete, func, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, defer
 from sqlalchemy.orm.exc import StaleDataError
@@ -41,6 +41,7 @@ from db.models import (
     FailureState,
     Labeler,
     Step,
+    StepReview,
 )
 from server.jobs.retrain import on_execution_completed
 from server.labeling.context import LabelingContext
@@ -309,6 +310,8 @@ def undo(session: Session, ctx: LabelingContext, execution_id: int, body: Any, l
         previous.unsure = False
         previous.labeler_id = None
         previous.committed_at = None
+        # A review judged the undone action: the step's next commit may be another one.
+        session.execute(delete(StepReview).where(StepReview.step_id == previous.id))
         ctx.simulator.drop_step(current.id)
     execution.status = ExecutionStatus.IN_PROGRESS
     execution.knot_type = None

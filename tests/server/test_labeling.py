@@ -32,13 +32,13 @@ def lab(make_client: ClientFactory, tiny_library: Path) -> TestClient:
     return client
 
 
-def _dump(db_url: str) -> dict[str, Any]:
+def _dump(db_url: str, *tables: str) -> dict[str, Any]:
     """Every row of the labeling tables (arrays as bytes), to check that a request changed nothing."""
     engine = create_engine(db_url)
     try:
         with engine.connect() as connection:
             return {table: connection.execute(text(f"SELECT * FROM {table} ORDER BY id")).all()
-                    for table in ("executions", "steps", "candidates", "failure_states")}
+                    for table in tables or ("executions", "steps", "candidates", "failure_states", "step_reviews")}
     finally:
         engine.dispose()
 
@@ -226,7 +226,12 @@ def test_bad_input_concurrent_labelers_and_two_tabs(lab: TestClient, db_url: str
     assert lab.post(f"/api/executions/{b}/undo", headers=BOB).json()["status"] == "in_progress"
     assert lab.post(f"/api/executions/{b}/skip", headers=BOB).json()["status"] == "abandoned"
     assert lab.post(f"/api/executions/{b}/undo", headers=BOB).json()["status"] == "in_progress"
+    reviewed = lab.post(f"/api/executions/{b}/steps/0/review", json={"verdict": "accepted"}, headers=ALICE)
+    assert reviewed.status_code == 200 and reviewed.json()["review_state"] == "accepted"
     assert lab.post(f"/api/executions/{b}/undo", headers=BOB).json()["step"] == 0  # the commit
+    # Its review judged the undone action: it goes with it (the next commit is reviewed afresh).
+    assert lab.get(f"/api/executions/{b}/steps/0/review").status_code == 409
+    assert _dump(db_url, "step_reviews")["step_reviews"] == []
     resampled = lab.post(f"/api/executions/{b}/resample", json={"seed": 11}, headers=BOB).json()
     assert resampled["execution"]["seed"] == 11 and resampled["step"] == 0
     assert {c["status"] for c in resampled["candidates"]} == {"pending"}  # old outcomes are gone
