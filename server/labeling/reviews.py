@@ -11,6 +11,7 @@ from __future__ import annotations
 from typing import Any
 
 from sqlalchemy import Select, case, func, literal, select
+from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, joinedload
 
 from db.models import Execution, Labeler, ReviewVerdict, Step, StepReview
@@ -48,7 +49,12 @@ def review_step(session: Session, execution_id: int, step_index: int, *, reviewe
         session.add(review)
     review.verdict = ReviewVerdict(verdict)
     review.reason = reason
-    session.commit()
+    try:
+        session.commit()
+    except IntegrityError:  # the same reviewer's first review of the step, sent twice at once
+        session.rollback()
+        raise Conflict(f"{reviewer.name}'s review of step {step_index} of execution {execution_id} was stored "
+                       "by another request meanwhile; reload and review again") from None
     return review_detail(session, execution_id, step_index)
 
 

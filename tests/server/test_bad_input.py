@@ -16,7 +16,7 @@ from fastapi.testclient import TestClient
 from httpx import Response
 from sqlalchemy import update
 
-from db.models import Candidate, CandidateStatus, Step
+from db.models import Candidate, CandidateStatus, Step, StepReview
 from server.app import create_app
 from server.settings import Settings
 from tests.db.sample_data import SEGMENTS, populate
@@ -83,12 +83,17 @@ def test_ids_beyond_sqlite_integers(sample: tuple[TestClient, list[int]]) -> Non
          ("after_job_id", limit)),
         ("POST", f"/api/executions/{active}/commit", {"step": 2, "segment": SEGMENTS[2], "candidate_id": BIG},
          ("candidate_id", limit)),
+        ("POST", f"/api/executions/{BIG}/steps/0/review", {"verdict": "accepted"}, ("execution_id", limit)),
+        ("POST", f"/api/executions/{done}/steps/{BIG}/review", {"verdict": "accepted"}, ("step", limit)),
+        ("GET", f"/api/executions/{BIG}/steps/0/review", None, ("execution_id", limit)),
+        ("GET", f"/api/executions/{done}/steps/{-BIG}/review", None, ("step",)),
     ]
     for method, url, body, words in cases:
         _assert_clear_4xx(_request(client, method, url, body), *words)
         _still_served(client, done)
     with client.app.state.session_factory() as session:  # nothing was changed on the way
         assert session.query(Step).filter(Step.execution_id == active).count() == 3
+        assert session.query(StepReview).count() == 0
 
 
 def test_paging_beyond_sqlite_integers(sample: tuple[TestClient, list[int]]) -> None:
@@ -102,6 +107,8 @@ def test_paging_beyond_sqlite_integers(sample: tuple[TestClient, list[int]]) -> 
         (f"/api/models?offset={BIG}", ("offset",)),
         (f"/api/evaluations?offset={BIG}", ("offset",)),
         (f"/api/labelers?offset={BIG}", ("offset",)),
+        (f"/api/reviews?offset={BIG}", ("offset",)),
+        (f"/api/reviews?limit={BIG}", ("limit",)),
         (f"/api/executions?offset={-BIG}", ("offset", "greater than or equal to 0")),
     ]:
         _assert_clear_4xx(client.get(url), *words)
