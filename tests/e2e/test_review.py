@@ -1,5 +1,6 @@
 """The review page in a real browser: alice's committed steps (rows as the labeling page leaves them,
-with simulated candidates) are reviewed by bob from the keyboard, a rejection with its reason, an
+with simulated candidates; step 0's committed action with a replay, played on the page) are reviewed by
+bob from the keyboard, a rejection with its reason, an
 acceptance; the database holds both, the export with reviewed=accepted leaves the run out, and the
 dashboard counts them."""
 
@@ -32,8 +33,14 @@ def alices_execution(server: LiveServer) -> Iterator[int]:
             alice = session.scalars(select(Labeler).where(Labeler.name == "alice")).one()
             library = Library(name="overhand-review", task="overhand", path="unused.h5", sha256="0" * 64,
                               n_segments=len(SEGMENTS), segment_names=SEGMENTS)
-            execution = add_execution(session, np.random.default_rng(5), task="overhand", labeler=alice,
+            rng = np.random.default_rng(5)
+            execution = add_execution(session, rng, task="overhand", labeler=alice,
                                       library=library, n_steps=3, status=ExecutionStatus.COMPLETE, seed=7)
+            committed = execution.steps[0].candidates[0]  # a replay of step 0's committed action, 12 frames
+            committed.replay_rope = rng.uniform(-0.3, 0.3, size=(12, 20, 3))
+            committed.replay_grippers = np.tile(np.eye(4), (12, 2, 1, 1))
+            committed.replay_opening = np.full((12, 2), 0.02)
+            committed.replay_time = np.arange(12) / 15.0
             session.commit()
             yield execution.id
     finally:
@@ -74,6 +81,8 @@ def test_bob_rejects_alices_step_with_a_reason_and_the_accepted_export_leaves_it
     expect(committed).to_have_count(1)
     expect(committed).to_have_attribute("data-segment", SEGMENTS[0])  # add_execution commits rank 0
     expect(page.locator("#review-candidates li[data-kind='misgrasp']")).to_have_count(1)  # rank 1's outcome
+    expect(page.locator(f"body[data-replay='{SEGMENTS[0]}']")).to_have_count(1)  # the committed action plays
+    expect(page.locator("#frame-label")).to_contain_text("/12")
 
     page.keyboard.press("x")
     expect(page.locator("#reason")).to_be_focused()

@@ -1,11 +1,23 @@
 // The review page: a second labeller goes through someone else's committed steps, oldest first, and
 // accepts (a) or rejects (x, with a reason; Enter submits) each one. The step shows what the labeller
-// saw: the candidates with their simulated outcomes, the committed one marked. Deep link:
+// saw: the candidates with their simulated outcomes, the committed one marked and replayed in the
+// viser view (web/js/player.js, as on the label page; click another candidate to play it). Deep link:
 // /review?execution=ID&step=N reviews that step (then the queue goes on).
 
 import { el, fmtTime, get, labeler, post, say, setupIdentity } from "./api.js";
+import { Player } from "./player.js";
 
 const $ = (id) => document.getElementById(id);
+
+const player = new Player({
+  frameLabel: $("frame-label"),
+  part: $("replay-part"),
+  scrub: $("scrub"),
+  playButton: $("play"),
+  speed: $("speed"),
+  viewer: $("viewer"),
+  placeholder: $("viewer-placeholder"),
+});
 
 const state = {
   step: null, // GET /api/executions/{id}/steps/{n}/review
@@ -28,7 +40,9 @@ function outcomeOf(c) {
 function candidateItem(c, committed) {
   const kind = outcomeOf(c);
   return el("li", { class: `${c.status} ${kind}${committed ? " committed" : ""}`,
-    dataset: { segment: c.segment, kind, committed: committed ? "1" : null } },
+    dataset: { segment: c.segment, kind, committed: committed ? "1" : null, replay: c.has_replay ? "1" : null },
+    title: c.has_replay ? "play its replay" : "no replay (not executed)",
+    onclick: () => playCandidate(c) },
   el("span", { class: "rank" }, c.rank + 1),
   el("span", { class: "seg" }, c.segment, committed ? " — committed" : ""),
   el("span", { class: "cost", title: "registration cost" }, Number(c.registration_cost).toFixed(3)),
@@ -69,10 +83,25 @@ function render() {
   $("open-label").href = `/label?execution=${s.execution_id}&step=${s.step}`;
 }
 
+function playCandidate(c) {
+  const s = state.step;
+  if (!s) return;
+  if (!c.has_replay) {
+    say(`${c.segment}: no replay (${c.status === "done" ? c.failure_cause ?? "not executed" : c.status})`);
+    return;
+  }
+  player.playCandidate({ execution: s.execution_id, step: s.step, segment: c.segment,
+    loadReplay: () => get(`/api/executions/${s.execution_id}/steps/${s.step}/candidates/${encodeURIComponent(c.segment)}/replay`) });
+}
+
 async function openStep(executionId, step) {
   state.step = await get(`/api/executions/${executionId}/steps/${step}/review`);
   closeReason();
   render();
+  await player.bind(state.step.execution_id);
+  const committed = state.step.candidates.find((c) => c.segment === state.step.action);
+  if (committed?.has_replay) playCandidate(committed);
+  else player.clear();
 }
 
 function queueQuery(extra = {}) {
@@ -141,6 +170,7 @@ const KEYS = {
   a: () => submit("accepted"),
   x: openReason,
   s: skip,
+  " ": () => player.toggle(),
 };
 
 function onKey(event) {
