@@ -1,6 +1,6 @@
 """How trained Q-functions choose at held-out labelled states, against nearest neighbour (no simulation).
 
-    python benchmarks/label_agreement.py --task overhand --labels docs/results/overhand/labels_expert.h5 \
+    python benchmarks/label_agreement.py --task overhand --labels docs/results/overhand/labels.h5 \
         --features bias_cost,bias_cost_components --C 10,100 [--folds 5]
 
 k-fold cross-validation by execution (``core.learning.crossval``): per feature set and C, the share of
