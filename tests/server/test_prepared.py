@@ -113,6 +113,7 @@ def test_a_prepared_start_has_the_outcomes_of_the_same_seed_started_afresh(
             np.testing.assert_array_equal(got[name], expected[name])
 
 
+@pytest.mark.slow  # ~45 s of candidate simulation
 def test_committing_the_likely_candidate_finds_the_next_step_simulated(
     make_client: ClientFactory, tiny_library: Path, db_url: str
 ) -> None:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
+
 from core.benchmark.evaluate import (
     EpisodeConfig,
     EvaluationResult,
@@ -19,6 +21,7 @@ from core.parallel.serial import SerialExecutor
 from tests.core.tiny_library import shifted, start_of, tiny_library  # noqa: F401
 
 
+@pytest.mark.slow  # ~70 s; the Ray test checks every executor too
 def test_nn_evaluation_serial_and_pool_agree(tiny_library: DemoLibrary, tiny_library_path: Path,  # noqa: F811
                                              tmp_path: Path) -> None:
     config = EpisodeConfig.for_task("overhand")

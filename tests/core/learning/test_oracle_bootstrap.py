@@ -37,6 +37,7 @@ def test_labels_below_keeps_earlier_executions_in_order(tiny_library: DemoLibrar
     assert not train_guide("unused.h5", labels_below(labels, 0), task="overhand")  # nothing to learn from: no guide
 
 
+@pytest.mark.slow  # ~30 s; the older oracle
 def test_a_round_is_guided_by_a_model_of_the_earlier_rounds(
         tiny_library: DemoLibrary, tiny_library_path: Path) -> None:  # noqa: F811
     config = EpisodeConfig.for_task("overhand")
