@@ -33,6 +33,20 @@ def _tables(url: str) -> set[str]:
         engine.dispose()
 
 
+def _populated_at_head(tmp_path: Path) -> str:
+    """A database at the head revision holding ``populate``'s rows; its URL."""
+    url = f"sqlite:///{tmp_path / 'm.db'}"
+    upgrade_to_head(url)
+    engine = create_db_engine(url)
+    try:
+        with create_session_factory(engine)() as session:
+            populate(session)
+            session.commit()
+    finally:
+        engine.dispose()
+    return url
+
+
 def test_upgraded_database_matches_models(tmp_path: Path) -> None:
     url = f"sqlite:///{tmp_path / 'm.db'}"
     assert current_revision(url) is None
@@ -55,32 +69,14 @@ def test_upgrade_downgrade_upgrade(tmp_path: Path) -> None:
 
 def test_0004_adds_the_pull_verdict_and_keeps_the_candidates(tmp_path: Path) -> None:
     """Candidates simulated before the pull test survive the migration, with no verdict (NULL)."""
-    url = f"sqlite:///{tmp_path / 'm.db'}"
-    upgrade_to_head(url)
-    engine = create_db_engine(url)
-    try:
-        with create_session_factory(engine)() as session:
-            populate(session)
-            session.commit()
-    finally:
-        engine.dispose()
+    url = _populated_at_head(tmp_path)
 
     def candidates() -> list[tuple]:
-        engine = create_db_engine(url)
-        try:
-            with engine.connect() as connection:
-                return connection.execute(text(
-                    "SELECT id, step_id, segment_name, sim_status, knot_type, failure_cause FROM candidates ORDER BY id"
-                )).all()
-        finally:
-            engine.dispose()
+        return _rows(url, "SELECT id, step_id, segment_name, sim_status, knot_type, failure_cause FROM candidates "
+                          "ORDER BY id")
 
     def columns() -> set[str]:
-        engine = create_db_engine(url)
-        try:
-            return {c["name"] for c in inspect(engine).get_columns("candidates")}
-        finally:
-            engine.dispose()
+        return _columns(url, "candidates")
 
     before = candidates()
     assert len(before) > 10
@@ -121,32 +117,24 @@ def _rows(url: str, query: str) -> list[tuple]:
 def test_0005_adds_the_unsure_mark_and_rebuilding_steps_keeps_what_refers_to_them(tmp_path: Path) -> None:
     """The steps table is rebuilt both ways (SQLite batch mode): its candidates (ON DELETE CASCADE)
     and its failure states' step ids (SET NULL) must survive that."""
-    url = f"sqlite:///{tmp_path / 'm.db'}"
-    upgrade_to_head(url)
-    engine = create_db_engine(url)
-    try:
-        with create_session_factory(engine)() as session:
-            populate(session)
-            session.commit()
-    finally:
-        engine.dispose()
+    url = _populated_at_head(tmp_path)
     steps = "SELECT id, execution_id, \"index\", action FROM steps ORDER BY id"
     candidates = "SELECT id, step_id, segment_name FROM candidates ORDER BY id"
     failures = "SELECT id, step_id FROM failure_states ORDER BY id"
     before = [_rows(url, q) for q in (steps, candidates, failures)]
     assert len(before[1]) > 10 and any(step_id is not None for _, step_id in before[2])
     downgrade(url, "0004")
-    assert "unsure" not in {c["name"] for c in _columns(url, "steps")}
+    assert "unsure" not in _columns(url, "steps")
     assert [_rows(url, q) for q in (steps, candidates, failures)] == before
     upgrade_to_head(url)
     assert [_rows(url, q) for q in (steps, candidates, failures)] == before
     assert {unsure for (unsure,) in _rows(url, "SELECT unsure FROM steps")} == {0}
 
 
-def _columns(url: str, table: str) -> list[dict]:
+def _columns(url: str, table: str) -> set[str]:
     engine = create_db_engine(url)
     try:
-        return list(inspect(engine).get_columns(table))
+        return {c["name"] for c in inspect(engine).get_columns(table)}
     finally:
         engine.dispose()
 
