@@ -21,15 +21,7 @@ const state = {
   linkStep: null,
 };
 
-const player = new Player({
-  frameLabel: $("frame-label"),
-  part: $("replay-part"),
-  scrub: $("scrub"),
-  playButton: $("play"),
-  speed: $("speed"),
-  viewer: $("viewer"),
-  placeholder: $("viewer-placeholder"),
-});
+const player = Player.onPage();
 
 // ---------------------------------------------------------------- API adapter
 

@@ -13,6 +13,15 @@ import { el, get, post } from "./api.js";
 const GRIPPER_COLORS = ["#e0457b", "#2f9be0"]; // l, r
 
 export class Player {
+  // The player of a page with the label page's replay controls (label.html, review.html share the ids).
+  static onPage() {
+    const $ = (id) => document.getElementById(id);
+    return new Player({
+      frameLabel: $("frame-label"), part: $("replay-part"), scrub: $("scrub"), playButton: $("play"),
+      speed: $("speed"), viewer: $("viewer"), placeholder: $("viewer-placeholder"),
+    });
+  }
+
   constructor({ frameLabel, part, scrub, playButton, speed, viewer, placeholder }) {
     Object.assign(this, { frameLabel, part, scrub, playButton, speedSelect: speed, viewerBox: viewer, placeholder });
     this.replay = null; // {n_frames, time, rope, gripper_hmats, opening, pull_from}

@@ -9,15 +9,7 @@ import { Player } from "./player.js";
 
 const $ = (id) => document.getElementById(id);
 
-const player = new Player({
-  frameLabel: $("frame-label"),
-  part: $("replay-part"),
-  scrub: $("scrub"),
-  playButton: $("play"),
-  speed: $("speed"),
-  viewer: $("viewer"),
-  placeholder: $("viewer-placeholder"),
-});
+const player = Player.onPage();
 
 const state = {
   step: null, // GET /api/executions/{id}/steps/{n}/review
