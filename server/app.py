@@ -148,7 +148,8 @@ def _start_labeling(settings: Settings, session_factory: sessionmaker[Session]) 
     if settings.viser_enabled:
         from server.viewer.bridge import ViewerBridge
 
-        labeling.viewer = ViewerBridge.start(settings=settings, session_factory=session_factory)
+        labeling.viewer = ViewerBridge.start(settings=settings, session_factory=session_factory,
+                                              libraries=libraries)
     n_requeued = recover(labeling)
     if n_requeued:
         log.info("re-queued %d requested candidate simulations", n_requeued)

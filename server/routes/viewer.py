@@ -1,4 +1,4 @@
-"""The viser viewer: which URL a page embeds, binding clients to executions, replay playback."""
+"""The viser viewer: which URL a page embeds, binding clients to executions, replay playback, layers."""
 
 from __future__ import annotations
 
@@ -11,7 +11,16 @@ from db.models import Execution
 from server.deps import SessionDep, SettingsDep
 from server.errors import error_responses
 from server.schemas.common import RowId
-from server.schemas.viewer import VIEW_KEY_PATTERN, BindRequest, ControlRequest, PlayRequest, ViewerInfo, ViewerResult
+from server.schemas.viewer import (
+    VIEW_KEY_PATTERN,
+    BindRequest,
+    ControlRequest,
+    LayersRequest,
+    LayersResult,
+    PlayRequest,
+    ViewerInfo,
+    ViewerResult,
+)
 from server.viewer.proxy import proxy_path
 
 router = APIRouter(prefix="/viewer", tags=["viewer"])
@@ -90,3 +99,17 @@ def control(body: ControlRequest, request: Request) -> ViewerResult:
     n = _bridge(request).control(action=body.action, frame=body.frame, client_id=body.client_id,
                                  view_key=body.view_key, execution_id=body.execution_id)
     return ViewerResult(n_clients=n)
+
+
+@router.post("/layers", summary="Show or hide the expert's layers (clouds, warped gripper paths) in a view",
+             description="In the client `client_id` or the clients of `view_key` (exactly one); the choice "
+             "stays with the view key for what it draws next. 404 if no such client is connected.",
+             response_model=LayersResult, responses=error_responses(404, 422))
+def set_layers(body: LayersRequest, request: Request) -> LayersResult:
+    bridge = _bridge(request)
+    chosen = {name: shown for name, shown in body.layers.model_dump().items() if shown is not None}
+    views = bridge.set_layers(chosen, client_id=body.client_id, view_key=body.view_key)
+    if not views:
+        where = f"client {body.client_id}" if body.client_id is not None else f"client of view {body.view_key}"
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no viser {where} is connected")
+    return LayersResult(n_clients=len(views), n_drawn=sum(v.drawn for v in views), visible=bridge.visible(views[0]))

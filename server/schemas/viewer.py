@@ -2,7 +2,7 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, model_validator
 
 from server.schemas.common import RowId, StepIndex
 
@@ -57,3 +57,33 @@ class ControlRequest(_Body):
 
 class ViewerResult(BaseModel):
     n_clients: int
+
+
+class LayerVisibility(_Body):
+    """Which of the expert's layers a view shows (a layer left out keeps its visibility)."""
+
+    current_cloud: StrictBool | None = Field(None, description="The step's observed point cloud.")
+    demo_cloud: StrictBool | None = Field(None, description="The chosen candidate's demonstration cloud.")
+    warped_cloud: StrictBool | None = Field(None, description="That demo cloud warped (TPS-RPM) onto the current rope.")
+    warped_paths: StrictBool | None = Field(None, description="The candidate's transferred gripper paths (l, r).")
+
+
+class LayersRequest(_Body):
+    """Show / hide layers in one viser client or in every client of a page's view key."""
+
+    client_id: int | None = None
+    view_key: str | None = Field(None, pattern=VIEW_KEY_PATTERN)
+    layers: LayerVisibility = Field(default_factory=LayerVisibility)
+
+    @model_validator(mode="after")
+    def _one_target(self) -> LayersRequest:
+        if (self.client_id is None) == (self.view_key is None):
+            raise ValueError("give exactly one of client_id and view_key")
+        return self
+
+
+class LayersResult(BaseModel):
+    n_clients: int
+    n_drawn: int = Field(description="Clients that show a state (the page covers the view with a message until "
+                         "one does).")
+    visible: dict[str, bool] = Field(description="Every layer's visibility in this view now.")

@@ -23,6 +23,14 @@ client's scene, interpolating between the stored frames; the page's own timeline
 control: pause, resume, seek), and the client's GUI only gets a label saying what plays and which
 frames are the pull (steps and frames counted from 1, as on the page).
 
+Framing and layers. When a client is shown a state (bound, or its execution moved on) its camera is
+set to frame the rope (``scene.rope_camera``); a replay keeps the camera the labeller has. Each view
+key has the labeller's layer visibility (``server.viewer.layers``: current / demo / warped cloud,
+warped gripper paths; ``set_layers``, ``POST /api/viewer/layers``); a replay draws its candidate's
+layers as soon as their warp is computed (on the bridge's own thread, cached), and the current cloud
+of the step beside it. ``ClientView.drawn`` says the client shows a state (the page covers the view
+with a message until it does).
+
 The connection path is read from viser's websocket server (``_live_connections``, private in viser
 1.1.1: its public API, ``ViserServer.get_clients()`` and ``ClientHandle``, says nothing of a client's
 websocket request); ``connection_path`` is the one place that does it and
@@ -38,6 +46,7 @@ import re
 import secrets
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -49,9 +58,12 @@ from sqlalchemy.orm import Session, sessionmaker
 from core.sim.state import RopeState
 from db.models import Execution, Step
 from server.labeling import views as labeling_views
+from server.labeling.libraries import LibraryRegistry
+from server.labeling.simulator import state_digest
 from server.labeling.task_info import task_info
 from server.settings import Settings
 from server.viewer import scene as draw
+from server.viewer.layers import DEFAULT_VISIBLE, CandidateLayers, LayerCache, LayerName, candidate_layers
 
 log = logging.getLogger(__name__)
 
@@ -101,12 +113,29 @@ class ClientView:
     player: Player | None = None
     gui: dict[str, Any] = field(default_factory=dict)
     lock: threading.RLock = field(default_factory=threading.RLock)
+    drawn: bool = False  # a state (or a replay) is in its scene
+    layer_handles: dict[LayerName, list[Any]] = field(default_factory=dict)  # what set_layers shows / hides
+
+
+@dataclass(frozen=True)
+class StepScene:
+    """What the layers of a step's candidates are computed from."""
+
+    cloud_n3: np.ndarray
+    state_sha: str
+    task: str
+    library_id: int | None
 
 
 class ViewerBridge:
-    def __init__(self, server: viser.ViserServer, session_factory: sessionmaker[Session]) -> None:
+    def __init__(self, server: viser.ViserServer, session_factory: sessionmaker[Session],
+                 libraries: LibraryRegistry | None = None) -> None:
         self.server = server
         self.session_factory = session_factory
+        self.libraries = libraries
+        self.layer_cache = LayerCache()
+        self._layer_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="viewer-layers")
+        self._visible: dict[str, dict[LayerName, bool]] = {}  # view key -> the labeller's layer choice
         self._views: dict[int, ClientView] = {}
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -129,9 +158,10 @@ class ViewerBridge:
         self._animator.start()
 
     @classmethod
-    def start(cls, *, settings: Settings, session_factory: sessionmaker[Session]) -> ViewerBridge:
+    def start(cls, *, settings: Settings, session_factory: sessionmaker[Session],
+              libraries: LibraryRegistry | None = None) -> ViewerBridge:
         server = viser.ViserServer(host="127.0.0.1", port=settings.viser_port, label="knotlab", verbose=False)
-        bridge = cls(server, session_factory)
+        bridge = cls(server, session_factory, libraries)
         log.info("viser viewer on http://127.0.0.1:%d", bridge.port)
         return bridge
 
@@ -142,6 +172,7 @@ class ViewerBridge:
     def stop(self) -> None:
         self._stop.set()
         self._animator.join(2)
+        self._layer_pool.shutdown(wait=False, cancel_futures=True)
         self.server.stop()
 
     # -- clients ----------------------------------------------------------------------------------
@@ -179,6 +210,7 @@ class ViewerBridge:
         with self._lock:
             views = list(self._views.values())
         return [{"client_id": v.client.client_id, "execution_id": v.execution_id, "view_key": v.view_key,
+                 "drawn": v.drawn,
                  "playing": None if v.player is None else {"segment": v.player.segment, "step": v.player.step,
                                                           "t": v.player.t, "playing": v.player.playing}}
                 for v in views]
@@ -229,11 +261,18 @@ class ViewerBridge:
                 scene = view.client.scene
                 scene.reset()
                 self._clear_gui(view)
+                view.layer_handles = {}
+                view.drawn = False
                 if state is None:
                     return
                 nodes, cloud, radius = state
                 with view.client.atomic():
-                    draw.draw_state(scene, nodes_k3=nodes, cloud_n3=cloud, radius=radius)
+                    handles = draw.draw_state(scene, nodes_k3=nodes, cloud_n3=cloud, radius=radius,
+                                              cloud_visible=self.visible(view)["current_cloud"])
+                    self._frame_rope(view, nodes, radius)
+                if "cloud" in handles:
+                    view.layer_handles["current_cloud"] = [handles["cloud"]]
+                view.drawn = True
         except Exception:  # noqa: BLE001 - a broken viewer must never break a labeling request
             log.exception("could not draw execution %s for viser client %s", view.execution_id,
                           view.client.client_id)
@@ -252,6 +291,73 @@ class ViewerBridge:
         nodes = RopeState.from_array(row[0], link_length=rope.link_length).nodes()
         return nodes, np.asarray(row[1]), rope.radius
 
+    def _frame_rope(self, view: ClientView, nodes_k3: np.ndarray, radius: float) -> None:
+        camera = view.client.camera
+        aspect = camera.image_width / max(camera.image_height, 1)
+        position, look_at = draw.rope_camera(nodes_k3, fov=camera.fov, aspect=aspect, radius=radius)
+        camera.up_direction = (0.0, 0.0, 1.0)
+        camera.position = position  # (moves look_at along with it: set look_at after)
+        camera.look_at = look_at
+
+    # -- layers -----------------------------------------------------------------------------------
+
+    def visible(self, view: ClientView) -> dict[LayerName, bool]:
+        """The layer visibility of the view's key (the defaults until its labeller chooses)."""
+        with self._lock:
+            return {**DEFAULT_VISIBLE, **self._visible.get(view.view_key or "", {})}
+
+    def set_layers(self, visible: dict[LayerName, bool], *, client_id: int | None = None,
+                   view_key: str | None = None) -> list[ClientView]:
+        """Show / hide layers in the matching clients (and in what they draw later); returns them."""
+        views = self._targets(client_id=client_id, view_key=view_key)
+        with self._lock:
+            for key in {view_key, *(v.view_key for v in views)} - {None}:
+                self._visible[str(key)] = {**self._visible.get(str(key), {}), **visible}
+        for view in views:
+            with view.lock, view.client.atomic():
+                for name, shown in visible.items():
+                    for handle in view.layer_handles.get(name, []):
+                        handle.visible = shown
+        return views
+
+    def _step_scene(self, session: Session, execution_id: int, step: int) -> StepScene | None:
+        row = session.execute(select(Step.cloud_xyz, Step.state, Execution.task, Execution.library_id)
+                              .join(Execution, Execution.id == Step.execution_id)
+                              .where(Step.execution_id == execution_id, Step.index == step)).one_or_none()
+        if row is None:
+            return None
+        return StepScene(np.asarray(row[0], np.float64), state_digest(row[1]), row[2], row[3])
+
+    def layers_of(self, execution_id: int, step: int, segment: str, where: StepScene) -> CandidateLayers | None:
+        """The candidate's layers (cached); None if its library is not loaded here."""
+        lib = self.libraries.by_row_id(where.library_id) if self.libraries is not None else None
+        if lib is None or segment not in lib.library.names:
+            return None
+        mdp = task_info(where.task).mdp
+        return self.layer_cache.get((execution_id, step, segment, where.state_sha),
+                                    lambda: candidate_layers(lib.library[segment], where.cloud_n3, mdp))
+
+    def _draw_candidate_layers(self, view: ClientView, player: Player, execution_id: int, where: StepScene) -> None:
+        try:
+            layers = self.layers_of(execution_id, player.step, player.segment, where)
+            if layers is None:
+                return
+            with view.lock:
+                if view.player is not player:  # another candidate or state meanwhile
+                    return
+                visible = self.visible(view)
+                scene = view.client.scene
+                with view.client.atomic():
+                    view.layer_handles["demo_cloud"] = [draw.draw_demo_cloud(
+                        scene, demo_cloud_n3=layers.demo_cloud_n3, visible=visible["demo_cloud"])]
+                    view.layer_handles["warped_cloud"] = [draw.draw_warped_cloud(
+                        scene, warped_cloud_n3=layers.warped_cloud_n3, visible=visible["warped_cloud"])]
+                    view.layer_handles["warped_paths"] = draw.draw_gripper_paths(
+                        scene, paths_gt3=layers.paths_gt3, visible=visible["warped_paths"])
+        except Exception:  # noqa: BLE001 - the replay plays without its layers
+            log.exception("could not draw the layers of %s (execution %s, step %s)", player.segment, execution_id,
+                          player.step)
+
     # -- playback ---------------------------------------------------------------------------------
 
     def play(self, *, execution_id: int, step: int, segment: str, client_id: int | None = None,
@@ -260,8 +366,8 @@ class ViewerBridge:
         Returns the number of clients; ``server.labeling.errors`` NotFound / Conflict if there is no replay."""
         with self.session_factory() as session:
             replay = labeling_views.replay(session, execution_id, step, segment)
-            task = session.scalar(select(Execution.task).where(Execution.id == execution_id))
-        radius = task_info(task).rope.radius if task else 0.005
+            where = self._step_scene(session, execution_id, step)
+        radius = task_info(where.task).rope.radius if where else 0.005
         views = self._targets(client_id=client_id, view_key=view_key,
                               execution_id=execution_id if client_id is None and view_key is None else None)
         for view in views:
@@ -275,12 +381,17 @@ class ViewerBridge:
                 scene.reset()
                 self._clear_gui(view)
                 with view.client.atomic():
-                    player.handles = draw.draw_state(scene, nodes_k3=player.rope_tk3[0], cloud_n3=None,
-                                                     radius=radius)
+                    player.handles = draw.draw_state(scene, nodes_k3=player.rope_tk3[0],
+                                                     cloud_n3=where.cloud_n3 if where else None, radius=radius,
+                                                     cloud_visible=self.visible(view)["current_cloud"])
                     player.handles["grippers"] = draw.draw_grippers(scene, hmats_g44=player.hmats_tg44[0],
                                                                     opening_g=player.opening_tg[0])
+                view.layer_handles = {"current_cloud": [player.handles["cloud"]]} if "cloud" in player.handles else {}
                 self._add_player_gui(view, player)
                 view.player = player
+                view.drawn = True
+            if where is not None:
+                self._layer_pool.submit(self._draw_candidate_layers, view, player, execution_id, where)
         return len(views)
 
     def control(self, *, action: str, frame: int | None = None, client_id: int | None = None,

@@ -2,6 +2,12 @@
 
 Index letters: k = rope node, n = cloud point, t = replay frame, g = gripper (0 = l, 1 = r).
 Conversion at the viser boundary: viser quaternions are wxyz (``viser.transforms.SO3``).
+
+The rope is a Catmull-Rom spline tube of the rope's real thickness (``2 * radius``, world units).
+The expert's layers (``server.viewer.layers``) each have one drawing function here, all created with
+the labeller's visibility: the current cloud (in ``draw_state``), the demo cloud, the warped demo
+cloud and the warped gripper paths (tool points, in the grippers' colours). ``rope_camera`` frames
+the rope for a client's camera.
 """
 
 from __future__ import annotations
@@ -16,6 +22,11 @@ from core.sim.params import TABLE, TableParams
 
 ROPE_COLOR = (200, 90, 30)
 CLOUD_COLOR = (30, 120, 220)
+DEMO_CLOUD_COLOR = (150, 150, 150)
+WARPED_CLOUD_COLOR = (230, 40, 40)
+CLOUD_POINT_SIZE = 0.008
+PATH_THICKNESS = 0.003
+CAMERA_ELEVATION = np.deg2rad(55.0)  # looking down at the table from the robot's side (-y)
 GRIPPER_COLORS = ((40, 170, 60), (170, 40, 160))
 NODE_ROOT = "/knotlab"
 
@@ -31,7 +42,7 @@ def draw_table(scene: viser.SceneApi, table: TableParams = TABLE) -> None:
 
 
 def draw_state(scene: viser.SceneApi, *, nodes_k3: np.ndarray, cloud_n3: np.ndarray | None, radius: float,
-               label: str = "") -> dict[str, Any]:
+               label: str = "", cloud_visible: bool = True) -> dict[str, Any]:
     """The rope polyline as a spline of the rope's thickness, and the observed cloud as points."""
     handles: dict[str, Any] = {}
     handles["rope"] = scene.add_spline_catmull_rom(
@@ -40,8 +51,49 @@ def draw_state(scene: viser.SceneApi, *, nodes_k3: np.ndarray, cloud_n3: np.ndar
     if cloud_n3 is not None and len(cloud_n3):
         handles["cloud"] = scene.add_point_cloud(
             f"{NODE_ROOT}/cloud", points=np.asarray(cloud_n3, np.float32), colors=CLOUD_COLOR,
-            point_size=0.008, point_shape="circle")
+            point_size=CLOUD_POINT_SIZE, point_shape="circle", visible=cloud_visible)
     return handles
+
+
+def draw_demo_cloud(scene: viser.SceneApi, *, demo_cloud_n3: np.ndarray, visible: bool) -> Any:
+    """The chosen candidate's demonstration cloud, where the demonstration saw its rope."""
+    return scene.add_point_cloud(f"{NODE_ROOT}/demo_cloud", points=np.asarray(demo_cloud_n3, np.float32),
+                                 colors=DEMO_CLOUD_COLOR, point_size=CLOUD_POINT_SIZE, point_shape="circle",
+                                 visible=visible)
+
+
+def draw_warped_cloud(scene: viser.SceneApi, *, warped_cloud_n3: np.ndarray, visible: bool) -> Any:
+    """The demo cloud mapped through the TPS-RPM warp: it lies on the current rope if the warp is good."""
+    return scene.add_point_cloud(f"{NODE_ROOT}/warped_cloud", points=np.asarray(warped_cloud_n3, np.float32),
+                                 colors=WARPED_CLOUD_COLOR, point_size=CLOUD_POINT_SIZE, point_shape="diamond",
+                                 visible=visible)
+
+
+def draw_gripper_paths(scene: viser.SceneApi, *, paths_gt3: tuple[np.ndarray, np.ndarray],
+                       visible: bool) -> list[Any]:
+    """Each gripper's transferred tool-point path as a polyline in its colour (0 = l, 1 = r)."""
+    out = []
+    for g, path_t3 in enumerate(paths_gt3):
+        path = np.asarray(path_t3, np.float32)
+        segments_t23 = np.stack([path[:-1], path[1:]], axis=1) if len(path) > 1 else np.repeat(path[:, None], 2, 1)
+        out.append(scene.add_line_segments(f"{NODE_ROOT}/path{g}", points=segments_t23, colors=GRIPPER_COLORS[g],
+                                           thickness=PATH_THICKNESS, visible=visible))
+    return out
+
+
+def rope_camera(nodes_k3: np.ndarray, *, fov: float, aspect: float, radius: float = 0.0,
+                margin: float = 1.1) -> tuple[np.ndarray, np.ndarray]:
+    """Camera (position, look_at) that shows the whole rope as large as it fits, from the robot's side
+    (-y) looking down at ``CAMERA_ELEVATION``. ``fov``: vertical field of view (rad); ``aspect``: w / h.
+    The rope's bounding sphere fits the narrower of the two fields of view (any orientation of the rope
+    stays in view)."""
+    nodes = np.asarray(nodes_k3, np.float64)
+    look_at = 0.5 * (nodes.min(axis=0) + nodes.max(axis=0))
+    sphere = float(np.linalg.norm(nodes - look_at, axis=1).max()) + radius
+    half_fov = 0.5 * min(fov, 2 * np.arctan(np.tan(fov / 2) * aspect))
+    distance = max(margin * sphere / np.sin(half_fov), 0.2)
+    direction = np.array([0.0, -np.cos(CAMERA_ELEVATION), np.sin(CAMERA_ELEVATION)])
+    return look_at + distance * direction, look_at
 
 
 def draw_grippers(scene: viser.SceneApi, *, hmats_g44: np.ndarray, opening_g: np.ndarray) -> list[dict[str, Any]]:

@@ -34,15 +34,15 @@ def camera_message() -> bytes:
     return msgspec.msgpack.encode(message)
 
 
-def fake_replay(db_url: str, execution_id: int) -> None:
-    """A short replay for the first candidate (the viewer is tested, not the simulator)."""
+def fake_replay(db_url: str, execution_id: int, segment: str = SEGMENTS[0]) -> None:
+    """A short replay for a candidate, the first by default (the viewer is tested, not the simulator)."""
     t = 5
     rope = np.repeat(np.linspace([-0.7, 0, 0.005], [0.7, 0, 0.005], 71)[None], t, axis=0).astype(np.float32)
     hmats = np.repeat(np.eye(4)[None, None], t, axis=0).repeat(2, axis=1).astype(np.float32)
     hmats[:, 0, 0, 3] = np.linspace(-0.2, 0.2, t)
     factory = create_session_factory(create_engine(db_url))
     with factory() as session:
-        session.execute(update(Candidate).where(Candidate.segment_name == SEGMENTS[0]).values(
+        session.execute(update(Candidate).where(Candidate.segment_name == segment).values(
             sim_status=CandidateStatus.DONE, knot_type="unknot", n_crossings=0, replay_rope=rope,
             replay_grippers=hmats, replay_opening=np.full((t, 2), 0.02, np.float32),
             replay_time=np.linspace(0, 0.4, t).astype(np.float32)))
