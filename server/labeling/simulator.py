@@ -17,6 +17,8 @@ Design:
 - On a clean stop, running candidates go back to pending (still requested); after a crash the next
   start does the same (``reset_running``) and re-queues them (``LabelingService.recover``): the
   database never shows a candidate as done without its result.
+- ``seconds_per_candidate``: the mean wall time of the last simulations (those of earlier runs, read
+  from the database at start, until this one has its own), for the page's estimate of what is left.
 - Background work (``run_in_background``, e.g. preparing the next execution's start) uses only
   the time candidates leave idle: it starts when no candidate is queued, one job at a time, so
   with two or more workers a labeler's next request always finds a free one.
@@ -33,6 +35,7 @@ import logging
 import queue
 import threading
 import traceback
+from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -73,6 +76,7 @@ class SimRequest:
         return (self.candidate_id, self.state_sha)
 
 
+RECENT_SIMULATIONS = 20  # how many simulation times the estimate of a candidate's time averages
 Listener = Callable[[int, int], None]  # (execution_id, candidate_id) after a status change
 
 
@@ -138,6 +142,7 @@ class SimulationService:
         self._writer: threading.Thread | None = None
         self._seq = itertools.count()
         self._stopping = False
+        self._recent_seconds: deque[float] = deque(maxlen=RECENT_SIMULATIONS)
 
     # -- lifecycle --------------------------------------------------------------------------------
 
@@ -147,6 +152,16 @@ class SimulationService:
                                    single_process_serial=False)
         self._writer = threading.Thread(target=self._write_loop, name="candidate-writer", daemon=True)
         self._writer.start()
+        with self.session_factory() as session:
+            earlier = session.scalars(select(Candidate.sim_seconds).where(Candidate.sim_seconds.is_not(None))
+                                      .order_by(Candidate.updated_at.desc()).limit(RECENT_SIMULATIONS)).all()
+        with self._lock:
+            self._recent_seconds.extend(float(x) for x in reversed(earlier) if x is not None)
+
+    def seconds_per_candidate(self) -> float | None:
+        """Mean wall time (s) of a candidate's simulation lately, in one worker; None if none is known."""
+        with self._lock:
+            return float(np.mean(self._recent_seconds)) if self._recent_seconds else None
 
     def warm_up(self, mdp: MDPParams) -> None:
         """Start every worker process now and let it import the simulator (in the background)."""
@@ -366,6 +381,8 @@ class SimulationService:
             values = {"sim_status": CandidateStatus.ERROR, "error": text[:2000]}
         else:
             values = result_values(future.result())
+            with self._lock:
+                self._recent_seconds.append(float(values["sim_seconds"]))
         with self.session_factory() as session:
             state = session.scalar(select(Step.state).where(Step.id == request.step_id))
             if state is None or state_digest(state) != request.state_sha:

@@ -11,6 +11,8 @@ Reads only; a missing execution, step or replay raises ``server.labeling.errors`
 
 from __future__ import annotations
 
+import datetime as dt
+import heapq
 import logging
 from collections import Counter
 from typing import TYPE_CHECKING, Any, Literal
@@ -22,6 +24,7 @@ from sqlalchemy.orm import Session, defer, joinedload
 from core.knots import analyze
 from core.sim.pull import PullVerdict
 from core.sim.state import RopeState
+from db.base import utcnow
 from db.models import Candidate, CandidateStatus, Execution, Step
 from server.labeling.errors import Conflict, NotFound
 from server.labeling.model_scores import StepScores
@@ -102,8 +105,40 @@ def candidate_public(candidate: Candidate, goal: str | None, *, has_replay: bool
         "pull": pull_public(candidate.pull_verdict) if candidate.sim_status == CandidateStatus.DONE else None,
         "error": candidate.error,
         "sim_seconds": candidate.sim_seconds,
+        "running_seconds": running_seconds(candidate),
         "has_replay": has_replay,
     }
+
+
+def running_seconds(candidate: Candidate) -> float | None:
+    """How long a running candidate has been simulating (its row changes when a worker takes it)."""
+    if candidate.sim_status != CandidateStatus.RUNNING or candidate.updated_at is None:
+        return None
+    since = candidate.updated_at
+    since = since if since.tzinfo is not None else since.replace(tzinfo=dt.UTC)
+    return max((utcnow() - since).total_seconds(), 0.0)
+
+
+def remaining_seconds(per_candidate: float, running_s: list[float], n_queued: int, workers: int) -> float:
+    """When the last of the running and queued candidates should be done: the running ones finish
+    ``per_candidate`` after they started, each queued one takes the first worker free."""
+    free_at = sorted([max(per_candidate - s, 0.0) for s in running_s] + [0.0] * max(workers - len(running_s), 0))
+    for _ in range(n_queued):
+        heapq.heapreplace(free_at, free_at[0] + per_candidate)
+    return max(free_at) if running_s or n_queued else 0.0
+
+
+def progress_estimate(candidates: list[Candidate], ctx: LabelingContext) -> dict[str, Any]:
+    """``progress`` with the simulation time per candidate and what is left (``SimulationProgress``)."""
+    counts = progress(candidates)
+    done = [c.sim_seconds for c in candidates if c.sim_status == CandidateStatus.DONE and c.sim_seconds]
+    per = float(np.mean(done)) if done else ctx.simulator.seconds_per_candidate()
+    workers = max(int(ctx.simulator.workers), 1)
+    running = [running_seconds(c) or 0.0 for c in candidates if c.sim_status == CandidateStatus.RUNNING]
+    left = None if per is None or not (running or counts["queued"]) else \
+        round(remaining_seconds(per, running, counts["queued"], workers), 1)
+    return {**counts, "workers": workers, "seconds_per_candidate": None if per is None else round(per, 2),
+            "remaining_seconds": left}
 
 
 def execution_summary(execution: Execution, n_steps: int, n_committed: int) -> dict[str, Any]:
@@ -219,7 +254,7 @@ def current_view(session: Session, ctx: LabelingContext, execution_id: int) -> d
         },
         "candidates": _with_scores([candidate_public(c, info.goal, has_replay=r) for c, r in candidates],
                                    step_scores(session, ctx, execution, step)),
-        "progress": progress([c for c, _ in candidates]),
+        "progress": progress_estimate([c for c, _ in candidates], ctx),
     }
 
 

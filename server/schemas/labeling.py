@@ -112,6 +112,7 @@ class CandidatePublic(BaseModel):
     pull: PullPublic | None = Field(description="The pull test (null: not pulled).")
     error: str | None
     sim_seconds: float | None
+    running_seconds: float | None = Field(None, description="How long it has been simulating (null: not running).")
     has_replay: bool
     q_value: float | None = Field(default=None, description="Q of the newest trained model of the task (null: none).")
     model_pick: bool = Field(default=False, description="The newest model's choice at this step.")
@@ -131,6 +132,13 @@ class SimulationProgress(BaseModel):
     running: int
     done: int
     error: int
+    workers: int | None = Field(None, description="Simulation processes that run candidates side by side.")
+    seconds_per_candidate: float | None = Field(
+        None, description="A candidate's simulation time in one process: the mean of this step's finished ones, "
+        "else of the server's last simulations (null: none measured yet).")
+    remaining_seconds: float | None = Field(
+        None, description="Estimated time until the queued and running candidates are done (null: nothing left, "
+        "or no time measured yet).")
 
 
 class CurrentStep(BaseModel):

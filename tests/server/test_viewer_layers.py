@@ -19,6 +19,7 @@ from scipy.spatial import cKDTree
 
 from server.labeling.task_info import task_info
 from server.viewer.bridge import ClientView
+from server.viewer.layers import LayerName
 from server.viewer.proxy import proxy_path
 from server.viewer.scene import GRIPPER_COLORS, rope_camera
 from tests.server.conftest import ClientFactory, labeling_settings, wait_for_candidates
@@ -38,8 +39,9 @@ def wait_until(condition: Any, what: str, timeout: float = 60.0) -> None:
 @contextlib.contextmanager
 def connected_view(client: TestClient, execution_id: int, view_key: str) -> Iterator[ClientView]:
     """A viser client of ``view_key`` connected through the app's proxy, as the page's iframe connects."""
-    path = proxy_path(client.app.state.settings, execution_id, view_key)
-    bridge = client.app.state.labeling.viewer
+    app: Any = client.app
+    path = proxy_path(app.state.settings, execution_id, view_key)
+    bridge = app.state.labeling.viewer
     # (CancelledError on exit: the TestClient's race with the proxy closing upstream, see test_viewer.py)
     with contextlib.suppress(CancelledError), \
             client.websocket_connect("ws://127.0.0.1:8000" + path.rstrip("/"),
@@ -63,8 +65,8 @@ def start_execution(client: TestClient) -> int:
     return int(started.json()["id"])
 
 
-def points_of(view: ClientView, layer: str) -> np.ndarray:
-    return np.asarray(view.layer_handles[layer][0].points, np.float64)  # type: ignore[literal-required]
+def points_of(view: ClientView, layer: LayerName) -> np.ndarray:
+    return np.asarray(view.layer_handles[layer][0].points, np.float64)
 
 
 def in_view_fraction(nodes_k3: np.ndarray, position: np.ndarray, look_at: np.ndarray, fov: float,
@@ -117,6 +119,7 @@ def test_layers_warp_toggle_and_framing(make_client: ClientFactory, tiny_library
 
         assert client.post("/api/viewer/play", json={"execution_id": eid, "step": 0, "segment": FAR,
                                                      "view_key": "tab1"}).status_code == 200
+        assert view.player is not None
         rope = view.player.handles["rope"]  # a tube of the rope's real thickness
         assert rope.thickness == pytest.approx(2 * task_info("overhand").rope.radius)
         assert rope.thickness_units == "world"
