@@ -6,7 +6,9 @@
 // labelling the wrong state. Deep link: /label?execution=ID&step=N.
 
 import { ApiError, authUrl, el, get, getAll, labeler, post, say, setupIdentity } from "./api.js";
+import { ViewLayers } from "./layers.js";
 import { Player } from "./player.js";
+import { progressText } from "./progress.js";
 
 const $ = (id) => document.getElementById(id);
 
@@ -22,6 +24,7 @@ const state = {
 };
 
 const player = Player.onPage();
+const layers = ViewLayers.onPage();
 
 // ---------------------------------------------------------------- API adapter
 
@@ -55,6 +58,8 @@ function normalizeCandidate(c, i = 0) {
     modelPick: Boolean(c.model_pick),
     hasReplay: Boolean(c.has_replay),
     error: c.error ?? null,
+    simSeconds: c.sim_seconds ?? null,
+    runningSince: status === "running" ? performance.now() - 1000 * (c.running_seconds ?? 0) : null,
   };
 }
 
@@ -81,6 +86,7 @@ function normalize(raw) {
     canUndo: (raw.n_committed ?? 0) > 0 || (status && status !== "in_progress"),
     candidates,
     state: raw.state ?? null,
+    progress: raw.progress ?? null,
   };
 }
 
@@ -105,7 +111,7 @@ function fmtCost(x) {
   return x === null || x === undefined ? "" : Number(x).toFixed(3);
 }
 
-const OUTCOME_TEXT = { knot: "knot", loose: "pull fails", progress: "progress", misgrasp: "misgrasp", infeasible: "infeasible", error: "error" };
+const OUTCOME_TEXT = { knot: "knot", loose: "pull fails", progress: "progress", misgrasp: "misgrasp", infeasible: "infeasible", error: "failed" };
 
 const cm = (metres) => Math.round(100 * metres);
 
@@ -209,8 +215,19 @@ function render() {
   $("candidate-summary").textContent = cands.length
     ? `${done} of ${cands.length} simulated${pick ? ` · model's pick: ${pick.segment} (rank ${pick.rank + 1})` : ""}` : "";
   document.body.dataset.candidatesDone = String(done);
+  showProgress();
   updateButtons();
 }
+
+// What the simulations are doing and how long they still take (re-said every second while they run).
+function showProgress() {
+  const cur = state.current;
+  const text = cur && cur.status === "in_progress" ? progressText(cur.candidates, cur.progress) : "";
+  $("sim-progress").hidden = !text;
+  $("sim-progress").textContent = text;
+  layers.setDetail(text);
+}
+setInterval(showProgress, 1000);
 
 function updateButtons() {
   const cur = state.current;
@@ -292,6 +309,7 @@ function applyCandidate(data) {
   if (i < 0) { scheduleReload(); return; } // not of the step on screen: refresh
   const before = cur.candidates[i];
   const next = normalizeCandidate(data, i);
+  if (before.status === "running" && next.status === "running") next.runningSince = before.runningSince;
   // Events carry the simulation, not the model's scores (GET current does): keep those on the row.
   if (next.q === null) next.q = before.q;
   next.modelPick = next.modelPick || before.modelPick;
@@ -336,7 +354,7 @@ function subscribe(id) {
   let snapshots = 0;
   source.addEventListener("snapshot", () => {
     scheduleReload(0); // (re)connected: catch up
-    if (snapshots++) player.refreshView(); // reconnected (a server restart?): is the 3-D view's URL still valid?
+    if (snapshots++) player.refreshView().then(() => layers.watch(player.viser)); // reconnected (a server restart?): is the 3-D view's URL still valid?
   });
   source.addEventListener("candidate", (event) => applyCandidate(JSON.parse(event.data)));
   source.addEventListener("execution", () => scheduleReload(0)); // commit, undo, ... elsewhere
@@ -352,7 +370,8 @@ async function openExecution(id, step = null) {
   await reload();
   if (!state.current) { state.execution = null; render(); return; }
   subscribe(state.execution);
-  player.bind(state.execution);
+  await player.bind(state.execution);
+  layers.watch(player.viser);
 }
 
 // ---------------------------------------------------------------- selection and playback
@@ -469,8 +488,9 @@ async function startExecution(event) {
   const task = $("task").value;
   const seedText = $("seed").value.trim();
   const seed = seedText === "" ? null : parseInt(seedText, 10);
+  layers.show("Preparing a start state and ranking the demonstrations…");
   const result = await act("start", () => api.start(task, seed, $("start-from").value || null));
-  if (result === undefined) return;
+  if (result === undefined) { layers.show(null); return; }
   const id = result.id ?? result.execution_id ?? result.execution?.id;
   localStorage.setItem("knotlab.task", task);
   $("seed").value = "";
