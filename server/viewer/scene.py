@@ -26,7 +26,7 @@ DEMO_CLOUD_COLOR = (150, 150, 150)
 WARPED_CLOUD_COLOR = (230, 40, 40)
 CLOUD_POINT_SIZE = 0.008
 PATH_THICKNESS = 0.003
-CAMERA_ELEVATION = np.deg2rad(55.0)  # looking down at the table from the robot's side (-y)
+CAMERA_ELEVATION = float(np.deg2rad(55.0))  # looking down at the table from the robot's side (-y)
 GRIPPER_COLORS = ((40, 170, 60), (170, 40, 160))
 NODE_ROOT = "/knotlab"
 
@@ -82,18 +82,25 @@ def draw_gripper_paths(scene: viser.SceneApi, *, paths_gt3: tuple[np.ndarray, np
 
 
 def rope_camera(nodes_k3: np.ndarray, *, fov: float, aspect: float, radius: float = 0.0,
-                margin: float = 1.1) -> tuple[np.ndarray, np.ndarray]:
+                margin: float = 1.15) -> tuple[np.ndarray, np.ndarray]:
     """Camera (position, look_at) that shows the whole rope as large as it fits, from the robot's side
-    (-y) looking down at ``CAMERA_ELEVATION``. ``fov``: vertical field of view (rad); ``aspect``: w / h.
-    The rope's bounding sphere fits the narrower of the two fields of view (any orientation of the rope
-    stays in view)."""
+    (-y) looking down at ``CAMERA_ELEVATION`` at the centre of the rope's bounding box. ``fov``: vertical
+    field of view (rad); ``aspect``: width / height. The distance is the smallest at which every node
+    projects inside both fields of view (a node at lateral offset x and depth offset z needs
+    d >= |x| / tan(half fov) - z), times ``margin``."""
     nodes = np.asarray(nodes_k3, np.float64)
     look_at = 0.5 * (nodes.min(axis=0) + nodes.max(axis=0))
-    sphere = float(np.linalg.norm(nodes - look_at, axis=1).max()) + radius
-    half_fov = 0.5 * min(fov, 2 * np.arctan(np.tan(fov / 2) * aspect))
-    distance = max(margin * sphere / np.sin(half_fov), 0.2)
-    direction = np.array([0.0, -np.cos(CAMERA_ELEVATION), np.sin(CAMERA_ELEVATION)])
-    return look_at + distance * direction, look_at
+    back = np.array([0.0, -np.cos(CAMERA_ELEVATION), np.sin(CAMERA_ELEVATION)])  # look_at -> camera
+    forward = -back
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    rel_k3 = nodes - look_at
+    tan_y = np.tan(fov / 2)
+    tan_x = tan_y * aspect
+    need_k = np.maximum((np.abs(rel_k3 @ right) + radius) / tan_x, (np.abs(rel_k3 @ up) + radius) / tan_y)
+    distance = max(margin * float(np.max(need_k - rel_k3 @ forward)), 0.2)
+    return look_at + distance * back, look_at
 
 
 def draw_grippers(scene: viser.SceneApi, *, hmats_g44: np.ndarray, opening_g: np.ndarray) -> list[dict[str, Any]]:

@@ -95,7 +95,7 @@ def test_rope_camera_fills_the_view_from_the_robot_side(aspect: float) -> None:
         assert position[1] < look_at[1] and position[2] > look_at[2] + 0.1  # from the robot's side, above
         x, y = in_view_fraction(nodes, position, look_at, fov, aspect)
         assert max(x, y) <= 1.0, "part of the rope is out of view"
-        assert max(x, y) > 0.5, f"the rope fills only {max(x, y):.0%} of the view"
+        assert max(x, y) > 0.75, f"the rope fills only {max(x, y):.0%} of the view"
 
 
 def test_layers_warp_toggle_and_framing(make_client: ClientFactory, tiny_library: Path, db_url: str) -> None:
@@ -110,7 +110,7 @@ def test_layers_warp_toggle_and_framing(make_client: ClientFactory, tiny_library
         camera = view.client.camera
         assert np.linalg.norm(camera.look_at - 0.5 * (nodes.min(0) + nodes.max(0))) < 1e-6
         x, y = in_view_fraction(nodes, camera.position, camera.look_at, camera.fov, 640 / 480)
-        assert 0.5 < max(x, y) <= 1.0
+        assert 0.75 < max(x, y) <= 1.0
 
         answer = client.post("/api/viewer/layers", json={"view_key": "tab1"})
         assert answer.status_code == 200, answer.text
@@ -176,7 +176,10 @@ def test_bad_layer_requests_are_4xx_with_a_message(make_client: ClientFactory, t
         assert mentioned in answer.text, (body, answer.text)
     not_json = client.post("/api/viewer/layers", content=b"{not json", headers={"content-type": "application/json"})
     assert not_json.status_code == 400 and not_json.json()["detail"]
-    for target in ({"view_key": "nobody"}, {"client_id": 12345}):
+    non_finite = client.post("/api/viewer/layers", content=b'{"view_key": "tab1", "layers": {"demo_cloud": NaN}}',
+                             headers={"content-type": "application/json"})
+    assert non_finite.status_code == 422 and "demo_cloud" in non_finite.text
+    for target in ({"view_key": "nobody"}, {"client_id": 12345}, {"client_id": 2**80}):
         answer = client.post("/api/viewer/layers", json=target)
         assert answer.status_code == 404 and "connected" in answer.json()["detail"]
 
