@@ -293,11 +293,14 @@ class ViewerBridge:
 
     def _frame_rope(self, view: ClientView, nodes_k3: np.ndarray, radius: float) -> None:
         camera = view.client.camera
-        aspect = camera.image_width / max(camera.image_height, 1)
-        position, look_at = draw.rope_camera(nodes_k3, fov=camera.fov, aspect=aspect, radius=radius)
-        camera.up_direction = (0.0, 0.0, 1.0)
-        camera.position = position  # (moves look_at along with it: set look_at after)
-        camera.look_at = look_at
+        try:
+            aspect = camera.image_width / max(camera.image_height, 1)
+            position, look_at = draw.rope_camera(nodes_k3, fov=camera.fov, aspect=aspect, radius=radius)
+            camera.up_direction = (0.0, 0.0, 1.0)
+            camera.position = position  # (moves look_at along with it: set look_at after)
+            camera.look_at = look_at
+        except Exception:  # noqa: BLE001 - the state is drawn all the same, seen from where the camera is
+            log.warning("could not frame the rope for viser client %s", view.client.client_id, exc_info=True)
 
     # -- layers -----------------------------------------------------------------------------------
 

@@ -63,8 +63,9 @@ def test_a_deep_link_shows_the_first_replay_in_the_3d_view(quiet_server: LiveSer
         time.sleep(0.5)
     page.frame_locator("#viser-frame").locator("canvas").first.wait_for(timeout=30_000)
     screenshot(page, "first-replay-deep-link")  # for people: viser's panel starts minimized, no share button
-    # /api/tasks exists now; the only 404s are plays asked while the viser client was still connecting.
-    assert all(url.endswith("/api/viewer/play") for url in missing), missing
+    # /api/tasks exists now; the only 404s are plays and layer choices sent while the viser client was still
+    # connecting.
+    assert all(url.endswith(("/api/viewer/play", "/api/viewer/layers")) for url in missing), missing
 
     # The server restarts (without a token it signs views with a new secret): the page's 3-D view comes
     # back by itself, and plays the candidate chosen again.
