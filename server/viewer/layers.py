@@ -77,8 +77,13 @@ class LayerCache:
             with self._lock:
                 if key in self._items:
                     return self._items[key]
-            layers = compute()
-            with self._lock:
+            try:
+                layers = compute()
+            except BaseException:
+                with self._lock:
+                    self._key_locks.pop(key, None)
+                raise
+            with self._lock:  # stored before its lock goes: a later caller finds it
                 self._items[key] = layers
                 while len(self._items) > self.size:
                     self._items.popitem(last=False)

@@ -5,9 +5,10 @@ POST /api/viewer/layers; and the camera framing the rope when a view shows a sta
 from __future__ import annotations
 
 import contextlib
+import threading
 import time
 from collections.abc import Iterator
-from concurrent.futures import CancelledError
+from concurrent.futures import CancelledError, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +20,7 @@ from scipy.spatial import cKDTree
 
 from server.labeling.task_info import task_info
 from server.viewer.bridge import ClientView
-from server.viewer.layers import LayerName
+from server.viewer.layers import CandidateLayers, LayerCache, LayerName
 from server.viewer.proxy import proxy_path
 from server.viewer.scene import GRIPPER_COLORS, rope_camera
 from tests.server.conftest import ClientFactory, labeling_settings, wait_for_candidates
@@ -203,3 +204,25 @@ def test_warped_paths_are_what_the_simulation_executed(make_client: ClientFactor
             points = np.asarray(path.points, np.float64).reshape(-1, 3)
             distance = cKDTree(points).query(hmats[:, g, :3, 3])[0]
             assert distance.max() < 2e-3, f"gripper {g} left its warped path by {distance.max():.4f} m"
+
+
+def test_the_layer_cache_computes_a_key_once_and_keeps_the_newest() -> None:
+    calls: list[str] = []
+    gate = threading.Event()
+
+    def compute(name: str) -> CandidateLayers:
+        calls.append(name)
+        gate.wait(5)
+        empty = np.zeros((0, 3))
+        return CandidateLayers(name, empty, empty, (empty, empty))
+
+    cache = LayerCache(size=2)
+    key = (1, 0, "a", "sha")
+    with ThreadPoolExecutor(2) as pool:
+        first, second = (pool.submit(cache.get, key, lambda: compute("a")) for _ in range(2))
+        time.sleep(0.2)
+        gate.set()
+        assert first.result() is second.result() and calls == ["a"]  # asked twice at once, computed once
+    for name in ("b", "c"):
+        cache.get((1, 0, name, "sha"), lambda name=name: compute(name))  # type: ignore[misc]
+    assert key not in cache and (1, 0, "c", "sha") in cache and calls == ["a", "b", "c"]
