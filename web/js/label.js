@@ -6,6 +6,7 @@
 // labelling the wrong state. Deep link: /label?execution=ID&step=N.
 
 import { ApiError, authUrl, el, get, getAll, labeler, post, say, setupIdentity } from "./api.js";
+import { Hotkeys } from "./hotkeys.js";
 import { ViewLayers } from "./layers.js";
 import { Player } from "./player.js";
 import { progressText } from "./progress.js";
@@ -527,29 +528,40 @@ async function loadTasks() {
 
 // ---------------------------------------------------------------- keyboard
 
-const KEYS = {
-  j: () => move(1), ArrowDown: () => move(1),
-  k: () => move(-1), ArrowUp: () => move(-1),
-  " ": () => player.toggle(),
-  ArrowLeft: (e) => player.step(e.shiftKey ? -10 : -1),
-  ArrowRight: (e) => player.step(e.shiftKey ? 10 : 1),
-  Home: () => player.seek(0),
-  End: () => player.seek(Infinity),
-  Enter: (e) => commit({ unsure: e.shiftKey }),
-  f: () => markFailure(),
-  u: () => undo(),
-  s: () => skip(),
-  r: () => resample(),
-  m: () => simulateMore(),
-  n: () => { if (!state.current || state.current.status !== "in_progress") startExecution(); },
-  "?": () => toggleHelp(),
-};
+// Each action's default keys; the labeller may rebind them in the shortcuts dialog (js/hotkeys.js).
+const hotkeys = new Hotkeys("label", [
+  { id: "next", label: "next candidate (plays it)", keys: ["j", "ArrowDown"], run: () => move(1) },
+  { id: "previous", label: "previous candidate", keys: ["k", "ArrowUp"], run: () => move(-1) },
+  { id: "play", label: "play / pause", keys: [" "], run: () => player.toggle(), button: "play" },
+  { id: "back", label: "scrub back a frame (Shift: ten)", keys: ["ArrowLeft"], run: (e) => player.step(e.shiftKey ? -10 : -1) },
+  { id: "forward", label: "scrub on a frame (Shift: ten)", keys: ["ArrowRight"], run: (e) => player.step(e.shiftKey ? 10 : 1) },
+  { id: "first", label: "first frame", keys: ["Home"], run: () => player.seek(0) },
+  { id: "last", label: "last frame", keys: ["End"], run: () => player.seek(Infinity) },
+  { id: "commit", label: "commit the selected candidate", keys: ["Enter"], run: () => commit(), button: "commit" },
+  { id: "unsure", label: "commit it as unsure (executed, kept out of training)", keys: ["Shift+Enter"],
+    run: () => commit({ unsure: true }), button: "commit-unsure" },
+  { id: "failure", label: "mark the state a failure", keys: ["f"], run: () => markFailure(), button: "failure" },
+  { id: "undo", label: "undo the last commit / mark / skip", keys: ["u"], run: () => undo(), button: "undo" },
+  { id: "skip", label: "skip this execution", keys: ["s"], run: () => skip(), button: "skip" },
+  { id: "resample", label: "resample the start state", keys: ["r"], run: () => resample(), button: "resample" },
+  { id: "more", label: "simulate 5 more candidates", keys: ["m"], run: () => simulateMore(), button: "more" },
+  { id: "new", label: "new execution (when none is open)", keys: ["n"], button: "start",
+    run: () => { if (!state.current || state.current.status !== "in_progress") startExecution(); } },
+  { id: "help", label: "shortcuts (and changing them)", keys: ["?"], run: () => toggleHelp(), button: "help-button" },
+], { reserved: ["1", "2", "3", "4", "5", "6", "7", "8", "9"] });
+
+const DIGITS = [[[el("kbd", {}, "1"), "…", el("kbd", {}, "9")], "candidate by position"]];
+
+function showShortcuts() {
+  $("shortcut-list").querySelector("dl").replaceWith(hotkeys.list(DIGITS));
+  hotkeys.labelButtons();
+}
 
 function toggleHelp() {
   const dialog = $("help");
   if (dialog.open) dialog.close();
   else {
-    $("help-body").replaceChildren($("shortcut-list").querySelector("dl").cloneNode(true));
+    $("help-body").replaceChildren(hotkeys.editor(showShortcuts));
     dialog.showModal();
   }
 }
@@ -562,25 +574,25 @@ function onKey(event) {
     if (event.key === "Escape") target.blur();
     return;
   }
-  if ($("help").open && event.key !== "?") return;
+  const action = hotkeys.actionFor(event);
+  if ($("help").open && action?.id !== "help") return;
   if (target instanceof HTMLAnchorElement && event.key === "Enter") return; // follow the link
   // Focused buttons and the slider do not keep their own Enter/Space/arrow behaviour: the page's
   // shortcuts win, so the expert never has to think about focus.
-  const key = event.key;
-  if (/^[1-9]$/.test(key)) {
+  if (/^[1-9]$/.test(event.key)) {
     event.preventDefault();
-    select(Number(key) - 1);
+    select(Number(event.key) - 1);
     return;
   }
-  const handler = KEYS[key];
-  if (!handler) return;
+  if (!action) return;
   event.preventDefault();
-  handler(event);
+  action.run(event);
 }
 
 // ---------------------------------------------------------------- start
 
 async function main() {
+  showShortcuts();
   document.addEventListener("keydown", onKey);
   $("start-form").addEventListener("submit", startExecution);
   $("commit").addEventListener("click", () => commit());

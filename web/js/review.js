@@ -1,10 +1,11 @@
 // The review page: a second labeller goes through someone else's committed steps, oldest first, and
-// accepts (a) or rejects (x, with a reason; Enter submits) each one. The step shows what the labeller
+// accepts (a) or rejects (x, with a reason; Enter submits) each one; the keys can be rebound. The step shows what the labeller
 // saw: the candidates with their simulated outcomes, the committed one marked and replayed in the
 // viser view (web/js/player.js, as on the label page; click another candidate to play it). Deep link:
 // /review?execution=ID&step=N reviews that step (then the queue goes on).
 
 import { el, fmtTime, get, labeler, post, say, setupIdentity } from "./api.js";
+import { Hotkeys } from "./hotkeys.js";
 import { Player } from "./player.js";
 
 const $ = (id) => document.getElementById(id);
@@ -158,12 +159,28 @@ function skip() {
   loadNext().catch((error) => say(error.message, "error"));
 }
 
-const KEYS = {
-  a: () => submit("accepted"),
-  x: openReason,
-  s: skip,
-  " ": () => player.toggle(),
-};
+// Each action's default keys; the reviewer may rebind them in the shortcuts dialog (js/hotkeys.js).
+const hotkeys = new Hotkeys("review", [
+  { id: "accept", label: "accept the committed step", keys: ["a"], run: () => submit("accepted"), button: "accept" },
+  { id: "reject", label: "reject it (say why)", keys: ["x"], run: openReason, button: "reject" },
+  { id: "skip", label: "skip to the next one", keys: ["s"], run: skip, button: "next" },
+  { id: "play", label: "play / pause", keys: [" "], run: () => player.toggle(), button: "play" },
+  { id: "help", label: "shortcuts (and changing them)", keys: ["?"], run: () => toggleHelp(), button: "help-button" },
+]);
+
+function showShortcuts() {
+  $("shortcut-list").querySelector("dl").replaceWith(hotkeys.list());
+  hotkeys.labelButtons();
+}
+
+function toggleHelp() {
+  const dialog = $("help");
+  if (dialog.open) dialog.close();
+  else {
+    $("help-body").replaceChildren(hotkeys.editor(showShortcuts));
+    dialog.showModal();
+  }
+}
 
 function onKey(event) {
   if (event.ctrlKey || event.metaKey || event.altKey) return;
@@ -172,10 +189,10 @@ function onKey(event) {
     if (event.key === "Escape" && target.id === "reason") closeReason();
     return; // typing a reason: Enter submits the form
   }
-  const handler = KEYS[event.key];
-  if (!handler) return;
+  const action = hotkeys.actionFor(event);
+  if (!action || ($("help").open && action.id !== "help")) return;
   event.preventDefault();
-  handler();
+  action.run(event);
 }
 
 async function loadTasks() {
@@ -184,7 +201,9 @@ async function loadTasks() {
 }
 
 async function main() {
+  showShortcuts();
   document.addEventListener("keydown", onKey);
+  $("help-button").addEventListener("click", toggleHelp);
   $("accept").addEventListener("click", () => submit("accepted"));
   $("reject").addEventListener("click", openReason);
   $("next").addEventListener("click", skip);
