@@ -19,11 +19,12 @@ from __future__ import annotations
 
 import datetime as dt
 import enum
+import hashlib
 from typing import Any
 
 import numpy as np
 from sqlalchemy import BigInteger, Boolean, Float, ForeignKey, Index, Integer, String, Text, UniqueConstraint, false
-from sqlalchemy.orm import Mapped, mapped_column, relationship
+from sqlalchemy.orm import Mapped, mapped_column, relationship, validates
 
 from db.arrays import NumpyArray
 from db.base import Base, str_enum, utcnow
@@ -48,7 +49,13 @@ __all__ = [
     "StepReview",
     "ReviewVerdict",
     "TrainedModel",
+    "start_digest",
 ]
+
+
+def start_digest(state: np.ndarray) -> str:
+    """What identifies a start state: the sha256 of its float64 values (equal states, equal digests)."""
+    return hashlib.sha256(np.ascontiguousarray(state, np.float64).tobytes()).hexdigest()
 
 
 class ExecutionStatus(enum.StrEnum):
@@ -131,6 +138,8 @@ class Execution(Base):
     seed: Mapped[int | None] = mapped_column(BigInteger().with_variant(Integer(), "sqlite"))
     library_id: Mapped[int | None] = mapped_column(ForeignKey("libraries.id", ondelete="RESTRICT"), index=True)
     initial_state: Mapped[np.ndarray] = mapped_column(NumpyArray())
+    # Set with initial_state: executions with equal digests started from the same state (agreement).
+    start_digest: Mapped[str | None] = mapped_column(String(64), index=True)
     status: Mapped[ExecutionStatus] = mapped_column(
         str_enum(ExecutionStatus), default=ExecutionStatus.IN_PROGRESS, index=True
     )
@@ -155,6 +164,11 @@ class Execution(Base):
     )
 
     __mapper_args__ = {"version_id_col": version}
+
+    @validates("initial_state")
+    def _set_start_digest(self, key: str, state: np.ndarray) -> np.ndarray:
+        self.start_digest = start_digest(state)
+        return state
 
 
 class Step(Base):

@@ -10,7 +10,7 @@ from alembic.runtime.migration import MigrationContext
 from sqlalchemy import inspect, select, text
 
 from db.migrate import current_revision, downgrade, head_revision, upgrade_to_head
-from db.models import Base, Candidate, Labeler, ReviewVerdict, Step, StepReview
+from db.models import Base, Candidate, Execution, Labeler, ReviewVerdict, Step, StepReview, start_digest
 from db.session import create_db_engine, create_session_factory
 from tests.db.sample_data import populate
 
@@ -164,3 +164,29 @@ def test_0006_adds_the_step_reviews_and_downgrading_drops_only_them(tmp_path: Pa
     assert "step_reviews" not in _tables(url) and _rows(url, steps) == before
     upgrade_to_head(url)
     assert _rows(url, "SELECT count(*) FROM step_reviews") == [(0,)] and _diffs(url) == []
+
+
+def test_0007_gives_every_execution_the_digest_of_its_start_state(tmp_path: Path) -> None:
+    """Old executions get their start digest from the stored initial state; rebuilding the
+    executions table both ways keeps the executions and their steps (ON DELETE CASCADE)."""
+    url = _populated_at_head(tmp_path)
+    executions = "SELECT id, task, seed, status FROM executions ORDER BY id"
+    steps = "SELECT id, execution_id, \"index\", action FROM steps ORDER BY id"
+    digests = "SELECT id, start_digest FROM executions ORDER BY id"
+    before = [_rows(url, q) for q in (executions, steps)]
+    made = _rows(url, digests)
+    assert len(before[1]) > 5 and all(d is not None for _, d in made)
+    downgrade(url, "0006")
+    assert "start_digest" not in _columns(url, "executions")
+    assert [_rows(url, q) for q in (executions, steps)] == before
+    upgrade_to_head(url)
+    assert [_rows(url, q) for q in (executions, steps)] == before
+    assert _rows(url, digests) == made  # the backfill computes what the model sets
+    engine = create_db_engine(url)
+    try:
+        with create_session_factory(engine)() as session:
+            rows = list(session.scalars(select(Execution)))
+            assert all(e.start_digest == start_digest(e.initial_state) for e in rows)
+            assert len({e.start_digest for e in rows}) == len(rows)  # populate's starts differ
+    finally:
+        engine.dispose()
