@@ -41,6 +41,7 @@ from server.labeling.prepared import Preparer
 from server.labeling.simulator import SimulationService, reset_running
 from server.labeling.task_info import task_info
 from server.routes import (
+    agreement,
     evaluations,
     executions,
     exports,
@@ -72,6 +73,7 @@ OPENAPI_TAGS = [
     {"name": "models", "description": "Trained MMQE models."},
     {"name": "evaluations", "description": "Benchmark evaluations of policies."},
     {"name": "reviews", "description": "A second labeller accepts or rejects committed steps; the review queue."},
+    {"name": "agreement", "description": "How often labellers of the same start state chose alike."},
     {"name": "exports", "description": "Dataset downloads (HDF5)."},
     {"name": "viewer", "description": "The viser 3-D viewer: URL to embed, client binding, replay playback."},
 ]
@@ -173,7 +175,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     install_log_redaction(settings)  # no token in the server's log, uvicorn's access log included
     install_error_handlers(app)
     app.include_router(health.router, prefix=API_PREFIX)
-    for module in (session, tasks, labelers, executions, reviews, jobs, models, evaluations, exports, viewer):
+    for module in (session, tasks, labelers, executions, reviews, agreement, jobs, models, evaluations, exports,
+                   viewer):
         app.include_router(
             module.router,
             prefix=API_PREFIX,

@@ -56,6 +56,7 @@ from server.labeling.new_steps import (
 )
 from server.labeling.prepared import start_key, step_key
 from server.labeling.simulator import state_digest
+from server.labeling.start_orders import ChosenStart, agreement_start, least_sure_start
 from server.labeling.task_info import TaskInfo, perturbation_available, task_info
 from server.labeling.views import (
     UNSIMULATED_ARRAYS,
@@ -71,7 +72,9 @@ from server.labeling.views import (
 log = logging.getLogger(__name__)
 
 
-def start_execution(session: Session, ctx: LabelingContext, body: Any, labeler: Labeler) -> int:
+def start_execution(session: Session, ctx: LabelingContext, body: Any,
+                    labeler: Labeler) -> tuple[int, dict[str, Any] | None]:
+    """A new execution; returns its id and, for order agreement or active, how its start was chosen."""
     try:
         info = task_info(body.task)
     except KeyError as error:
@@ -83,16 +86,23 @@ def start_execution(session: Session, ctx: LabelingContext, body: Any, labeler: 
     if body.library is not None and body.library != lib.name:
         raise InvalidInput(f"library {body.library!r} is not loaded for task {body.task!r}; this server has "
                            f"{lib.name!r}")
+    _check_order(body)
     mode = body.initial_state_from or ("perturbed" if perturbation_available() else "library_start")
-    random_start = body.seed is None and body.start_segment is None
+    random_start = body.order == "random" and body.seed is None and body.start_segment is None
     key = start_key(body.task, mode, lib.row_id)
     prepared = ctx.preparer.take(key) if random_start and ctx.preparer is not None else None
+    offer: dict[str, Any] | None = None
+    seed: int | None
     if prepared is not None:
         assert prepared.seed is not None and prepared.state is not None
         seed, state, cloud, candidates = prepared.seed, prepared.state, prepared.cloud, prepared.candidates
     else:
-        seed = body.seed if body.seed is not None else secrets.randbelow(2**31)
-        state = initial_state(ctx, lib, info, seed=seed, mode=mode, start_segment=body.start_segment)
+        if body.order == "random":
+            seed = body.seed if body.seed is not None else secrets.randbelow(2**31)
+            state = initial_state(ctx, lib, info, seed=seed, mode=mode, start_segment=body.start_segment)
+        else:
+            chosen = _ordered_start(session, ctx, body, labeler, lib, info, mode)
+            seed, state, offer = chosen.seed, chosen.state, chosen.offer
         state, cloud, candidates = prepare_step(state, info, lib)
     execution = Execution(task=body.task, seed=seed, library_id=lib.row_id, initial_state=state,
                           status=ExecutionStatus.IN_PROGRESS, source=ExecutionSource.HUMAN,
@@ -112,7 +122,33 @@ def start_execution(session: Session, ctx: LabelingContext, body: Any, labeler: 
             ctx, lib, info, seed=next_seed, mode=mode, start_segment=None, in_background=True), info, lib),
             seed=next_seed)
     prepare_likely_next_step(ctx, execution.id)  # its candidates may all be simulated already
-    return execution.id
+    return execution.id, offer
+
+
+DEFAULT_POOL = 8  # starts scored by order=active: ~8 perturbations and cheap registrations of the library
+
+
+def _check_order(body: Any) -> None:
+    """The start parameters that make sense with ``body.order`` (else 422, nothing written)."""
+    if body.order != "active" and (body.model_id is not None or body.pool is not None):
+        raise InvalidInput(f"model_id and pool choose among starts by a model's margins: only with order 'active', "
+                           f"not {body.order!r}")
+    if body.order == "agreement" and (body.seed is not None or body.start_segment is not None
+                                      or body.initial_state_from is not None):
+        raise InvalidInput("order 'agreement' takes a start state another labeller labelled: give no seed, "
+                           "start_segment or initial_state_from")
+    if body.order == "active" and body.start_segment is not None:
+        raise InvalidInput("order 'active' chooses among random starts: give no start_segment")
+
+
+def _ordered_start(session: Session, ctx: LabelingContext, body: Any, labeler: Labeler, lib: LoadedLibrary,
+                   info: TaskInfo, mode: str) -> ChosenStart:
+    if body.order == "agreement":
+        return agreement_start(session, task=body.task, library_id=lib.row_id, labeler=labeler)
+    n = body.pool if body.pool is not None else DEFAULT_POOL
+    seeds = ([(body.seed + k) % 2**31 for k in range(n)] if body.seed is not None
+             else [secrets.randbelow(2**31) for _ in range(n)])
+    return least_sure_start(ctx, session, lib, info, mode=mode, model_id=body.model_id, seeds=seeds)
 
 
 def simulate(session: Session, ctx: LabelingContext, execution_id: int, step_index: int, body: Any) -> dict[str, Any]:

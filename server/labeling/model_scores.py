@@ -29,6 +29,14 @@ class StepScores:
     pick: str  # the segment with the highest Q (ties: library order)
 
 
+def q_margin(q_a: np.ndarray) -> float:
+    """How sure the model is at a state: Q of its pick minus Q of the runner-up (0: a tie)."""
+    if len(q_a) < 2:
+        return 0.0
+    top_two = np.partition(np.asarray(q_a, np.float64), -2)[-2:]
+    return float(top_two[1] - top_two[0])
+
+
 class ModelScorer:
     """Caches (model id -> QModel + extractor) and (step id, model id -> scores)."""
 
@@ -51,10 +59,7 @@ class ModelScorer:
             if key in self._scores:
                 self._scores.move_to_end(key)
                 return self._scores[key]
-            if row.id not in self._models:
-                model = QModel.from_dict(row.parameters["qmodel"])
-                self._models[row.id] = (model, extractor_for_model(model, library.library))
-            model, extractor = self._models[row.id]
+            model, extractor = self._model_locked(row, library)
             q_a = model.q_values(extractor.state_features(np.asarray(cloud_n3, np.float64)))
             names = library.library.names
             result = StepScores(row.id, {name: float(q) for name, q in zip(names, q_a, strict=True)},
@@ -63,3 +68,16 @@ class ModelScorer:
             if len(self._scores) > self._max:
                 self._scores.popitem(last=False)
             return result
+
+    def q_values(self, row: TrainedModel, library: LoadedLibrary, cloud_n3: np.ndarray) -> np.ndarray:
+        """``row``'s Q-values (library order) at a state observed as ``cloud_n3``; ValueError or
+        KeyError if this library cannot rebuild the model's features."""
+        with self._lock:  # an extractor caches registrations: one state at a time
+            model, extractor = self._model_locked(row, library)
+            return model.q_values(extractor.state_features(np.asarray(cloud_n3, np.float64)))
+
+    def _model_locked(self, row: TrainedModel, library: LoadedLibrary) -> tuple[QModel, FeatureExtractor]:
+        if row.id not in self._models:
+            model = QModel.from_dict(row.parameters["qmodel"])
+            self._models[row.id] = (model, extractor_for_model(model, library.library))
+        return self._models[row.id]

@@ -50,6 +50,18 @@ def initial_state(ctx: LabelingContext, lib: LoadedLibrary, info: TaskInfo, *, s
                   start_segment: str | None, in_background: bool = False) -> np.ndarray:
     """A start state: ``start_segment``'s, or a step-0 segment's chosen by ``seed``; perturbed (with
     ``seed``) in a simulation worker if ``mode`` is "perturbed"."""
+    state = library_start(lib, seed=seed, start_segment=start_segment)
+    if mode == "perturbed":
+        require_perturbation()
+        if in_background:  # preparing a start: only in worker time that candidates leave idle
+            state = ctx.simulator.run_in_background(sim_worker.perturbed_start, info.mdp, state, seed).result()
+        else:
+            state = ctx.simulator.call(sim_worker.perturbed_start, info.mdp, state, seed)
+    return state
+
+
+def library_start(lib: LoadedLibrary, *, seed: int, start_segment: str | None) -> np.ndarray:
+    """``start_segment``'s recorded start state, or a step-0 segment's chosen by ``seed``."""
     if start_segment is not None:
         try:
             segment = lib.library[start_segment]
@@ -61,16 +73,13 @@ def initial_state(ctx: LabelingContext, lib: LoadedLibrary, info: TaskInfo, *, s
         if not starts:
             raise Conflict(f"library {lib.name} has no step-0 segment to start from")
         segment = starts[int(np.random.default_rng(seed).integers(len(starts)))]
-    state = np.asarray(segment.rope_state_l13, np.float64)
-    if mode == "perturbed":
-        if not perturbation_available():
-            raise InvalidInput("perturbed initial states need core.benchmark.tasks.perturb, which this installation "
-                               "lacks; use initial_state_from='library_start'")
-        if in_background:  # preparing a start: only in worker time that candidates leave idle
-            state = ctx.simulator.run_in_background(sim_worker.perturbed_start, info.mdp, state, seed).result()
-        else:
-            state = ctx.simulator.call(sim_worker.perturbed_start, info.mdp, state, seed)
-    return state
+    return np.asarray(segment.rope_state_l13, np.float64)
+
+
+def require_perturbation() -> None:
+    if not perturbation_available():
+        raise InvalidInput("perturbed initial states need core.benchmark.tasks.perturb, which this installation "
+                           "lacks; use initial_state_from='library_start'")
 
 
 def prepare_likely_next_step(ctx: LabelingContext, execution_id: int) -> None:

@@ -159,6 +159,13 @@ class SimulationService:
         assert self._pool is not None
         return self._pool.submit(func, *args).result(timeout=timeout)
 
+    def call_all(self, func: Callable[..., Any], arg_tuples: Iterable[tuple[Any, ...]], *,
+                 timeout: float = 300.0) -> list[Any]:
+        """``call`` for several argument tuples at once (each worker takes one), results in order."""
+        assert self._pool is not None
+        futures = [self._pool.submit(func, *args) for args in arg_tuples]
+        return [future.result(timeout=timeout) for future in futures]
+
     def run_in_background(self, func: Callable[..., Any], *args: Any) -> cf.Future[Any]:
         """Queue ``func(*args)`` for a worker that candidate simulations leave idle (see the module
         docstring); the returned future can be cancelled until the job starts."""

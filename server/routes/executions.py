@@ -30,6 +30,7 @@ from server.schemas.labeling import (
     CommitRequest,
     CurrentStep,
     ExecutionCreate,
+    ExecutionStarted,
     PreparedPublic,
     Replay,
     ResampleRequest,
@@ -120,16 +121,18 @@ def list_prepared(labeling: LabelingDep) -> list[PreparedPublic]:
     description="Creates an execution of `task` from an initial state (see `initial_state_from`), its step 0 "
     "with the observed cloud and every library segment ranked by cheap registration cost; the top candidates "
     "start simulating at once (server setting `auto_simulate`). A start without `seed` and `start_segment` "
-    "takes the prepared start if its state is ready (see `GET /executions/prepared`).",
+    "takes the prepared start if its state is ready (see `GET /executions/prepared`). `order` agreement offers a "
+    "start state another labeller labelled (409 if there is none), active the least sure of a pool of starts "
+    "for a model (409 without a model); `start_offer` says how the start was chosen.",
     status_code=status.HTTP_201_CREATED,
-    response_model=ExecutionPublic,
-    responses=error_responses(400, 403, 422),
+    response_model=ExecutionStarted,
+    responses=error_responses(400, 403, 404, 409, 422),
 )
 def create_execution(
     body: ExecutionCreate, session: SessionDep, labeler: LabelerDep, labeling: LabelingDep
-) -> ExecutionPublic:
-    execution_id = actions.start_execution(session, labeling, body, labeler)
-    return get_execution(execution_id, session)
+) -> ExecutionStarted:
+    execution_id, offer = actions.start_execution(session, labeling, body, labeler)
+    return ExecutionStarted(**get_execution(execution_id, session).model_dump(), start_offer=offer)
 
 
 @router.get(

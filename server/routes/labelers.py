@@ -10,6 +10,7 @@ from sqlalchemy.orm import Session
 from db.models import Execution, Labeler, Step
 from server.deps import LabelerDep, SessionDep
 from server.errors import error_responses
+from server.labeling.throughput import NO_THROUGHPUT, Throughput, throughput
 from server.schemas.common import LimitQuery, OffsetQuery, Page
 from server.schemas.labelers import LabelerCreate, LabelerPublic
 
@@ -33,7 +34,9 @@ def _counts(session: Session, labeler_ids: list[int]) -> tuple[dict[int, int], d
     return steps, executions
 
 
-def _public(labeler: Labeler, steps: dict[int, int], executions: dict[int, int]) -> LabelerPublic:
+def _public(labeler: Labeler, steps: dict[int, int], executions: dict[int, int],
+            rates: dict[int, Throughput] | None = None) -> LabelerPublic:
+    rate = (rates or {}).get(labeler.id, NO_THROUGHPUT)
     return LabelerPublic(
         id=labeler.id,
         name=labeler.name,
@@ -41,6 +44,8 @@ def _public(labeler: Labeler, steps: dict[int, int], executions: dict[int, int])
         created_at=labeler.created_at,
         n_committed_steps=steps.get(labeler.id, 0),
         n_executions=executions.get(labeler.id, 0),
+        labels_per_hour=rate.labels_per_hour,
+        median_seconds_per_label=rate.median_seconds_per_label,
     )
 
 
@@ -62,13 +67,16 @@ def create_labeler(body: LabelerCreate, session: SessionDep) -> LabelerPublic:
     return _public(labeler, {}, {})
 
 
-@router.get("", summary="List labelers with their label counts", response_model=Page[LabelerPublic])
+@router.get("", summary="List labelers with their label counts and throughput", response_model=Page[LabelerPublic])
 def list_labelers(session: SessionDep, limit: LimitQuery = 100, offset: OffsetQuery = 0) -> Page[LabelerPublic]:
     total = session.scalar(select(func.count()).select_from(Labeler)) or 0
     labelers = list(session.scalars(select(Labeler).order_by(Labeler.name).limit(limit).offset(offset)))
-    steps, executions = _counts(session, [labeler.id for labeler in labelers])
+    ids = [labeler.id for labeler in labelers]
+    steps, executions = _counts(session, ids)
+    rates = throughput(session, ids)
     return Page(
-        items=[_public(labeler, steps, executions) for labeler in labelers], total=total, limit=limit, offset=offset
+        items=[_public(labeler, steps, executions, rates) for labeler in labelers], total=total, limit=limit,
+        offset=offset,
     )
 
 
@@ -80,7 +88,7 @@ def list_labelers(session: SessionDep, limit: LimitQuery = 100, offset: OffsetQu
     responses=error_responses(400, 403),
 )
 def who_am_i(labeler: LabelerDep, session: SessionDep) -> LabelerPublic:
-    return _public(labeler, *_counts(session, [labeler.id]))
+    return _public(labeler, *_counts(session, [labeler.id]), throughput(session, [labeler.id]))
 
 
 @router.get("/{name}", summary="One labeler", response_model=LabelerPublic, responses=error_responses(404))
@@ -88,4 +96,4 @@ def get_labeler(name: str, session: SessionDep) -> LabelerPublic:
     labeler = session.scalar(select(Labeler).where(Labeler.name == name))
     if labeler is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"labeler {name!r} not found")
-    return _public(labeler, *_counts(session, [labeler.id]))
+    return _public(labeler, *_counts(session, [labeler.id]), throughput(session, [labeler.id]))

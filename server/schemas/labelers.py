@@ -25,3 +25,8 @@ class LabelerPublic(BaseModel):
     created_at: dt.datetime
     n_committed_steps: int = Field(description="Actions this labeler committed (all tasks).")
     n_executions: int = Field(description="Executions this labeler started.")
+    labels_per_hour: float | None = Field(
+        None, description="Commits per hour of labelling: the gaps between consecutive commits, breaks (over 15 "
+        "minutes) left out (null: fewer than two commits in a session).")
+    median_seconds_per_label: float | None = Field(
+        None, description="The median gap between consecutive commits, breaks left out (null: as above).")

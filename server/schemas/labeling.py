@@ -14,10 +14,11 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from db.models import ExecutionStatus
 from server.schemas.common import RowId, StepIndex
-from server.schemas.executions import ExecutionSummary
+from server.schemas.executions import ExecutionPublic, ExecutionSummary
 
 PublicSimStatus = Literal["pending", "queued", "running", "done", "error"]
 InitialStateFrom = Literal["perturbed", "library_start"]
+StartOrder = Literal["random", "agreement", "active"]
 
 
 class _Body(BaseModel):
@@ -36,6 +37,38 @@ class ExecutionCreate(_Body):
     start_segment: str | None = Field(
         None, description="Take the start state of this segment (default: a step-0 segment chosen by the seed)."
     )
+    order: StartOrder = Field(
+        "random",
+        description="random: a new start; agreement: a start state another labeller labelled and you have not "
+        "(no seed, start_segment or initial_state_from); active: of `pool` random starts (seeds `seed`, `seed`+1, "
+        "... if a seed is given), the one where the model is least sure (smallest Q-margin of its two best "
+        "actions; costs a perturbation and a cheap registration of the library per pool start).",
+    )
+    model_id: RowId | None = Field(
+        None, description="order=active: the model that scores the pool (default: the newest of the task's library)."
+    )
+    pool: int | None = Field(None, ge=2, le=32, description="order=active: how many starts are scored (default 8).")
+
+
+class PoolStart(BaseModel):
+    seed: int
+    q_margin: float = Field(description="Q of the model's pick minus Q of its runner-up at this start.")
+
+
+class StartOffer(BaseModel):
+    """How a start state was chosen (order agreement or active)."""
+
+    order: StartOrder
+    shared_from_execution: int | None = Field(None, description="agreement: the execution whose start this is.")
+    labelled_by: list[str] = Field(default_factory=list, description="agreement: who labelled this start already.")
+    model_id: int | None = Field(None, description="active: the model that scored the pool.")
+    q_margin: float | None = Field(None, description="active: the chosen start's margin, the smallest of the pool.")
+    pool: list[PoolStart] = Field(default_factory=list, description="active: every scored start, in seed order.")
+    seconds: float | None = Field(None, description="active: time spent drawing and scoring the pool.")
+
+
+class ExecutionStarted(ExecutionPublic):
+    start_offer: StartOffer | None = Field(None, description="How the start was chosen (null: order random).")
 
 
 class PreparedPublic(BaseModel):

@@ -1,12 +1,16 @@
-"""Registering and listing labelers, with label counts."""
+"""Registering and listing labelers, with label counts and throughput."""
 
 from __future__ import annotations
 
+import datetime as dt
+
+import numpy as np
+import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import func, select
 
-from db.models import Labeler
-from tests.db.sample_data import populate
+from db.models import ExecutionStatus, Labeler, Library
+from tests.db.sample_data import SEGMENTS, add_execution, populate
 
 
 def _n_labelers(client: TestClient) -> int:
@@ -50,3 +54,30 @@ def test_bad_labelers_are_refused_and_nothing_is_stored(client: TestClient) -> N
     malformed = client.post("/api/labelers", content=b"name=alice", headers={"Content-Type": "application/json"})
     assert malformed.status_code == 400 and "malformed JSON body" in malformed.json()["detail"]
     assert _n_labelers(client) == 1
+
+
+def test_throughput_from_commit_gaps_with_breaks_left_out(client: TestClient) -> None:
+    """alice commits at 0, 30 and 90 s, and after a two-hour break at 7290 and 7330 s (another
+    execution): three measured labels (30, 60, 40 s); bob commits once (nothing to measure); carol never."""
+    start = dt.datetime(2026, 3, 1, 9, 0, tzinfo=dt.UTC)
+    rng = np.random.default_rng(0)
+    with client.app.state.session_factory() as session:
+        alice, bob = Labeler(name="alice"), Labeler(name="bob")
+        library = Library(name="overhand-t", task="overhand", path="unused.h5", sha256="0" * 64,
+                          n_segments=len(SEGMENTS), segment_names=SEGMENTS)
+        runs = [(alice, [0, 30, 90]), (alice, [7290, 7330]), (bob, [50])]
+        for labeler, offsets in runs:
+            execution = add_execution(session, rng, task="overhand", labeler=labeler, library=library,
+                                      n_steps=len(offsets), status=ExecutionStatus.IN_PROGRESS, seed=1)
+            for step, offset in zip(execution.steps, offsets, strict=True):
+                step.committed_at = start + dt.timedelta(seconds=offset)
+        session.commit()
+    assert client.post("/api/labelers", json={"name": "carol"}).status_code == 201
+    items = {i["name"]: i for i in client.get("/api/labelers").json()["items"]}
+    assert items["alice"]["median_seconds_per_label"] == pytest.approx(40.0)
+    assert items["alice"]["labels_per_hour"] == pytest.approx(3 * 3600 / 130)
+    for name in ("bob", "carol"):
+        assert items[name]["labels_per_hour"] is None and items[name]["median_seconds_per_label"] is None
+    assert client.get("/api/labelers/alice").json()["labels_per_hour"] == pytest.approx(3 * 3600 / 130)
+    me = client.get("/api/labelers/me", headers={"X-Knotlab-Labeler": "alice"}).json()
+    assert me["median_seconds_per_label"] == pytest.approx(40.0)
