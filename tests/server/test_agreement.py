@@ -28,7 +28,7 @@ def test_agreement_per_task_and_labeller_pair(client: TestClient) -> None:
         library = Library(name="overhand-a", task="overhand", path="unused.h5", sha256="0" * 64,
                           n_segments=len(SEGMENTS), segment_names=SEGMENTS)
         # rank 0 and 1 end with 3 crossings and no knot (sample_data), rank 2 was never simulated
-        for labeler, start, rank in [(alice, s1, 0), (bob, s1, 0), (carol, s1, 1),  # same outcome, carol's action differs
+        for labeler, start, rank in [(alice, s1, 0), (bob, s1, 0), (carol, s1, 1),  # carol: same outcome
                                      (alice, s1, 2),  # alice's second run from s1: her first counts
                                      (alice, s2, 0), (bob, s2, 2), (carol, s2, None),  # carol's not committed
                                      (alice, s3, 0)]:  # alice alone
@@ -47,7 +47,8 @@ def test_agreement_per_task_and_labeller_pair(client: TestClient) -> None:
     assert overhand["same_action_rate"] == 0.25 and overhand["same_outcome_rate"] == 0.75
     pairs = {(p["labeler_a"], p["labeler_b"]): (p["n_shared_states"], p["same_action_rate"], p["same_outcome_rate"])
              for p in overhand["pairs"]}
-    assert pairs == {("alice", "bob"): (2, 0.5, 0.5), ("alice", "carol"): (1, 0.0, 1.0), ("bob", "carol"): (1, 0.0, 1.0)}
+    assert pairs == {("alice", "bob"): (2, 0.5, 0.5), ("alice", "carol"): (1, 0.0, 1.0),
+                     ("bob", "carol"): (1, 0.0, 1.0)}
     eight = by_task["figure_eight"]
     assert (eight["n_shared_states"], eight["same_action_rate"], eight["same_outcome_rate"]) == (1, 1.0, 1.0)
     only = client.get("/api/agreement", params={"task": "overhand"}).json()
