@@ -3,6 +3,7 @@
 
 import { ApiError, authUrl, el, fmtTime, get, getAll, pct, post, say, setupIdentity } from "./api.js";
 import { learningCurve, successChart } from "./charts.js";
+import { refreshAgreement, refreshThroughput } from "./labeller_tables.js";
 
 const ACTIVE = new Set(["queued", "running"]);
 const STATUSES = ["complete", "in_progress", "failed", "abandoned"];
@@ -47,6 +48,7 @@ async function refreshLabels() {
   if (!recent.length) document.querySelector("#executions-table tbody").append(el("tr", {}, el("td", { colspan: 7, class: "empty" }, "No executions yet.")));
   refreshExportTasks();
   await refreshReviewCounts();
+  await Promise.all([refreshThroughput(), refreshAgreement()]);
 }
 
 async function refreshReviewCounts() {

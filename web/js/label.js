@@ -7,6 +7,7 @@
 
 import { ApiError, authUrl, el, get, getAll, labeler, post, say, setupIdentity } from "./api.js";
 import { Player } from "./player.js";
+import { describeOffer, orderFields } from "./start_order.js";
 
 const $ = (id) => document.getElementById(id);
 
@@ -87,7 +88,7 @@ function normalize(raw) {
 const versioned = () => ({ expected_version: state.current?.version ?? null });
 
 const api = {
-  start: (task, seed, from) => post("/api/executions", { task, ...(seed === null ? {} : { seed }), ...(from ? { initial_state_from: from } : {}) }),
+  start: (task, seed, from, order) => post("/api/executions", { task, ...(seed === null ? {} : { seed }), ...(from ? { initial_state_from: from } : {}), ...orderFields(order) }),
   current: (id) => get(`/api/executions/${id}/current`),
   simulate: (id, step, count) => post(`/api/executions/${id}/steps/${step}/simulate`, { count }),
   commit: (id, step, segment, candidateId, unsure) => post(`/api/executions/${id}/commit`, { step, segment, candidate_id: candidateId ?? null, unsure, ...versioned() }),
@@ -469,8 +470,10 @@ async function startExecution(event) {
   const task = $("task").value;
   const seedText = $("seed").value.trim();
   const seed = seedText === "" ? null : parseInt(seedText, 10);
-  const result = await act("start", () => api.start(task, seed, $("start-from").value || null));
+  $("start-offer").textContent = "";
+  const result = await act("start", () => api.start(task, seed, $("start-from").value || null, $("start-order").value));
   if (result === undefined) return;
+  $("start-offer").textContent = describeOffer(result.start_offer);
   const id = result.id ?? result.execution_id ?? result.execution?.id;
   localStorage.setItem("knotlab.task", task);
   $("seed").value = "";
