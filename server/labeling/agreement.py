@@ -5,7 +5,8 @@ Per state each labeller counts with their first execution from it whose step 0 i
 pair of labellers of a state is one comparison of that step: the same action (segment), and the same
 outcome, the committed candidate's stored result: whether it tied the goal (``Step.result_is_knot``),
 its loose knot type and its crossing count. Simulations are deterministic, so the same action has the
-same outcome; different actions can reach the same outcome class.
+same outcome; different actions can reach the same outcome class. A step stored without its candidate
+row (not labelled in the app) has no outcome: its comparisons count for the action only.
 """
 
 from __future__ import annotations
@@ -26,42 +27,47 @@ from server.labeling.task_info import known_tasks
 @dataclass(frozen=True)
 class FirstChoice:
     action: str
-    outcome: tuple[bool | None, str | None, int | None]  # ties the goal, loose knot type, crossings
+    outcome: tuple[bool | None, str | None, int | None] | None  # ties the goal, loose knot type, crossings
 
 
 @dataclass
 class Tally:
     n: int = 0
     same_action: int = 0
+    outcomes: int = 0  # comparisons where both outcomes are known
     same_outcome: int = 0
 
     def add(self, a: FirstChoice, b: FirstChoice) -> None:
         self.n += 1
         self.same_action += a.action == b.action
-        self.same_outcome += a.outcome == b.outcome
+        if a.outcome is not None and b.outcome is not None:
+            self.outcomes += 1
+            self.same_outcome += a.outcome == b.outcome
 
     def public(self) -> dict[str, Any]:
-        return {"n_same_action": self.same_action, "n_same_outcome": self.same_outcome,
+        return {"n_same_action": self.same_action, "n_outcomes_compared": self.outcomes,
+                "n_same_outcome": self.same_outcome,
                 "same_action_rate": self.same_action / self.n if self.n else None,
-                "same_outcome_rate": self.same_outcome / self.n if self.n else None}
+                "same_outcome_rate": self.same_outcome / self.outcomes if self.outcomes else None}
 
 
 def first_choices(session: Session, task: str | None) -> dict[tuple[str, str], dict[str, FirstChoice]]:
     """(task, start digest) -> labeller -> their first committed step 0 from that state."""
     query = (select(Execution.task, Execution.start_digest, Labeler.name, Step.action, Step.result_is_knot,
-                    Candidate.knot_type, Candidate.n_crossings)
+                    Candidate.knot_type, Candidate.n_crossings, Candidate.id)
              .join(Step, (Step.execution_id == Execution.id) & (Step.index == 0))
              .join(Labeler, Step.labeler_id == Labeler.id)
-             .join(Candidate, (Candidate.step_id == Step.id) & (Candidate.segment_name == Step.action))
+             .outerjoin(Candidate, (Candidate.step_id == Step.id) & (Candidate.segment_name == Step.action))
              .where(Execution.start_digest.is_not(None), Step.action.is_not(None))
              .order_by(Execution.id))
     if task is not None:
         query = query.where(Execution.task == task)
     states: dict[tuple[str, str], dict[str, FirstChoice]] = defaultdict(dict)
-    for task_name, digest, name, action, knot, knot_type, crossings in session.execute(query):
+    for task_name, digest, name, action, knot, knot_type, crossings, candidate_id in session.execute(query):
         if digest is None or action is None:  # as the query asks; for the type checker
             continue
-        states[(task_name, digest)].setdefault(name, FirstChoice(action, (knot, knot_type, crossings)))
+        outcome = (knot, knot_type, crossings) if candidate_id is not None else None
+        states[(task_name, digest)].setdefault(name, FirstChoice(action, outcome))
     return states
 
 

@@ -8,10 +8,12 @@ from pydantic import BaseModel, Field
 
 class _Rates(BaseModel):
     n_same_action: int = Field(description="Comparisons whose first committed actions are the same segment.")
+    n_outcomes_compared: int = Field(description="Comparisons where both committed candidates' outcomes are stored "
+                                     "(a step not labelled in the app may have no candidate rows).")
     n_same_outcome: int = Field(description="Comparisons whose committed candidates' outcomes agree: goal tied or "
                                 "not, loose knot type, crossings.")
     same_action_rate: float | None = Field(description="n_same_action over the comparisons (null: none).")
-    same_outcome_rate: float | None
+    same_outcome_rate: float | None = Field(description="n_same_outcome over n_outcomes_compared (null: none).")
 
 
 class PairAgreement(_Rates):

@@ -108,6 +108,24 @@ def test_label_counts_and_executions(server: LiveServer, new_page: PageFactory) 
     assert page.errors == [] or all("Failed to load resource" in e for e in page.errors), page.errors
 
 
+def test_throughput_and_agreement_per_labeller(server: LiveServer, new_page: PageFactory) -> None:
+    """alice commits a minute apart (60 labels an hour, 60 s each), as does bob; both labelled the
+    tiny library's start with its first segment: one shared state, the same action (their steps
+    have no candidate rows: no outcome to compare)."""
+    page = new_page(labeler="alice")
+    page.goto(f"{server.url}/dashboard")
+    for name in ("alice", "bob"):
+        row = page.locator(f'#labelers-table tr[data-labeler="{name}"]')
+        expect(row.locator('td[data-col="per-hour"]')).to_have_text("60.0")
+        expect(row.locator('td[data-col="median"]')).to_have_text("60.0")
+    pair = page.locator('#agreement-table tr[data-task="overhand"][data-pair="alice|bob"]')
+    expect(pair.locator("td").nth(2)).to_have_text("1")
+    expect(pair.locator('td[data-col="action"]')).to_have_text("100% (1 of 1)")
+    expect(pair.locator('td[data-col="outcome"]')).to_have_text("— (0 of 0)")
+    expect(page.locator('#agreement-table tr[data-pair="all"]')).to_have_count(1)
+    screenshot(page, "dashboard-labellers")
+
+
 def test_train_from_the_page_then_evaluate_the_model(server: LiveServer, new_page: PageFactory) -> None:
     page = new_page(labeler="alice")
     page.goto(f"{server.url}/dashboard")

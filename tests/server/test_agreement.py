@@ -5,8 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 from fastapi.testclient import TestClient
+from sqlalchemy import select
 
-from db.models import ExecutionStatus, Labeler, Library
+from db.models import Execution, ExecutionStatus, Labeler, Library
 from tests.db.sample_data import SEGMENTS, add_execution, rope_state
 
 
@@ -33,8 +34,11 @@ def test_agreement_per_task_and_labeller_pair(client: TestClient) -> None:
                                      (alice, s2, 0), (bob, s2, 2), (carol, s2, None),  # carol's not committed
                                      (alice, s3, 0)]:  # alice alone
             _labelled(session, rng, library, labeler, task="overhand", start=start, rank=rank)
-        for labeler in (alice, bob):
+        for labeler in (alice, bob, carol):
             _labelled(session, rng, library, labeler, task="figure_eight", start=s4, rank=1)
+        carols = session.scalars(select(Execution).where(Execution.labeler == carol, Execution.task == "figure_eight"))
+        step = carols.one().steps[0]
+        step.candidates = [c for c in step.candidates if c.segment_name != step.action]  # stored without it
         session.commit()
 
     summary = client.get("/api/agreement")
@@ -49,8 +53,12 @@ def test_agreement_per_task_and_labeller_pair(client: TestClient) -> None:
              for p in overhand["pairs"]}
     assert pairs == {("alice", "bob"): (2, 0.5, 0.5), ("alice", "carol"): (1, 0.0, 1.0),
                      ("bob", "carol"): (1, 0.0, 1.0)}
-    eight = by_task["figure_eight"]
-    assert (eight["n_shared_states"], eight["same_action_rate"], eight["same_outcome_rate"]) == (1, 1.0, 1.0)
+    eight = by_task["figure_eight"]  # carol's committed candidate is not stored: her outcome is unknown
+    assert (eight["n_shared_states"], eight["n_comparisons"], eight["n_outcomes_compared"]) == (1, 3, 1)
+    assert (eight["same_action_rate"], eight["same_outcome_rate"]) == (1.0, 1.0)
+    carol_pairs = [p for p in eight["pairs"] if p["labeler_b"] == "carol"]
+    assert [(p["n_same_action"], p["n_outcomes_compared"], p["same_outcome_rate"]) for p in carol_pairs] == \
+        [(1, 0, None), (1, 0, None)]
     only = client.get("/api/agreement", params={"task": "overhand"}).json()
     assert [row["task"] for row in only] == ["overhand"] and only[0] == overhand
 

@@ -17,8 +17,8 @@ export async function refreshThroughput() {
 
 function agreementRow(task, who, row, attrs) {
   return el("tr", attrs, el("td", {}, task), el("td", {}, who), el("td", { class: "num" }, row.n_shared_states),
-    el("td", { class: "num", dataset: { col: "action" } }, `${pct(row.same_action_rate)} (${row.n_same_action})`),
-    el("td", { class: "num", dataset: { col: "outcome" } }, `${pct(row.same_outcome_rate)} (${row.n_same_outcome})`));
+    el("td", { class: "num", dataset: { col: "action" } }, `${pct(row.same_action_rate)} (${row.n_same_action} of ${row.n_comparisons ?? row.n_shared_states})`),
+    el("td", { class: "num", dataset: { col: "outcome" } }, `${pct(row.same_outcome_rate)} (${row.n_same_outcome} of ${row.n_outcomes_compared})`));
 }
 
 export async function refreshAgreement() {
