@@ -3,15 +3,25 @@ labellers from the same start states, first steps committed to the same or other
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
+from fastapi import FastAPI
 from fastapi.testclient import TestClient
 from sqlalchemy import select
+from sqlalchemy.orm import Session
 
 from db.models import Execution, ExecutionStatus, Labeler, Library
 from tests.db.sample_data import SEGMENTS, add_execution, rope_state
 
 
-def _labelled(session, rng, library, labeler, *, task: str, start: np.ndarray, rank: int | None) -> None:
+def _session(client: TestClient) -> Session:
+    """A session on the app's database (TestClient types its app as any ASGI callable)."""
+    return cast(FastAPI, client.app).state.session_factory()
+
+
+def _labelled(session: Session, rng: np.random.Generator, library: Library, labeler: Labeler, *, task: str,
+              start: np.ndarray, rank: int | None) -> None:
     """An execution of ``labeler`` from ``start`` whose step 0 committed the candidate of ``rank``
     (None: step 0 not committed)."""
     execution = add_execution(session, rng, task=task, labeler=labeler, library=library, n_steps=2,
@@ -24,7 +34,7 @@ def _labelled(session, rng, library, labeler, *, task: str, start: np.ndarray, r
 def test_agreement_per_task_and_labeller_pair(client: TestClient) -> None:
     rng = np.random.default_rng(3)
     s1, s2, s3, s4 = (rope_state(rng) for _ in range(4))
-    with client.app.state.session_factory() as session:
+    with _session(client) as session:
         alice, bob, carol = (Labeler(name=n) for n in ("alice", "bob", "carol"))
         library = Library(name="overhand-a", task="overhand", path="unused.h5", sha256="0" * 64,
                           n_segments=len(SEGMENTS), segment_names=SEGMENTS)

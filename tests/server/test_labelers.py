@@ -3,23 +3,31 @@
 from __future__ import annotations
 
 import datetime as dt
+from typing import cast
 
 import numpy as np
 import pytest
+from fastapi import FastAPI
 from fastapi.testclient import TestClient
 from sqlalchemy import func, select
+from sqlalchemy.orm import Session
 
 from db.models import ExecutionStatus, Labeler, Library
 from tests.db.sample_data import SEGMENTS, add_execution, populate
 
 
+def _session(client: TestClient) -> Session:
+    """A session on the app's database (TestClient types its app as any ASGI callable)."""
+    return cast(FastAPI, client.app).state.session_factory()
+
+
 def _n_labelers(client: TestClient) -> int:
-    with client.app.state.session_factory() as session:
-        return session.scalar(select(func.count()).select_from(Labeler))
+    with _session(client) as session:
+        return session.scalar(select(func.count()).select_from(Labeler)) or 0
 
 
 def test_register_and_list(client: TestClient) -> None:
-    with client.app.state.session_factory() as session:
+    with _session(client) as session:
         populate(session)  # alice (3 committed steps), bob (2 + 4)
     created = client.post("/api/labelers", json={"name": "carol.d-2", "display_name": "Carol D"})
     assert created.status_code == 201
@@ -61,7 +69,7 @@ def test_throughput_from_commit_gaps_with_breaks_left_out(client: TestClient) ->
     execution): three measured labels (30, 60, 40 s); bob commits once (nothing to measure); carol never."""
     start = dt.datetime(2026, 3, 1, 9, 0, tzinfo=dt.UTC)
     rng = np.random.default_rng(0)
-    with client.app.state.session_factory() as session:
+    with _session(client) as session:
         alice, bob = Labeler(name="alice"), Labeler(name="bob")
         library = Library(name="overhand-t", task="overhand", path="unused.h5", sha256="0" * 64,
                           n_segments=len(SEGMENTS), segment_names=SEGMENTS)

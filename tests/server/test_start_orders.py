@@ -5,12 +5,14 @@ counted), order active the start of a pool where a model is least sure; bad orde
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import pytest
+from fastapi import FastAPI
 from fastapi.testclient import TestClient
 from sqlalchemy import create_engine, select, text
+from sqlalchemy.orm import Session
 
 from db.models import Execution, Library, TrainedModel
 from tests.server.conftest import ClientFactory, labeling_settings, wait_for_candidates
@@ -21,6 +23,10 @@ BOB = {"X-Knotlab-Labeler": "bob"}
 CAROL = {"X-Knotlab-Labeler": "carol"}
 START = {"task": "overhand", "seed": 3, "initial_state_from": "library_start", "start_segment": SEGMENTS[0]}
 AGREEMENT = {"task": "overhand", "order": "agreement"}
+
+def _session(client: TestClient) -> Session:
+    """A session on the app's database (TestClient types its app as any ASGI callable)."""
+    return cast(FastAPI, client.app).state.session_factory()
 
 
 @pytest.fixture
@@ -65,7 +71,7 @@ def test_bob_is_offered_the_start_alice_labelled_and_their_agreement_is_counted(
     offer = bobs.json()["start_offer"]
     assert offer["order"] == "agreement" and offer["shared_from_execution"] == alices["id"]
     assert offer["labelled_by"] == ["alice"] and bobs.json()["seed"] == alices["seed"]
-    with lab.app.state.session_factory() as session:
+    with _session(lab) as session:
         a, b = (session.get_one(Execution, e) for e in (alices["id"], bobs.json()["id"]))
         assert a.start_digest == b.start_digest and np.array_equal(a.initial_state, b.initial_state)
     again = lab.post("/api/executions", json=AGREEMENT, headers=BOB)  # started from it, even if not labelled
@@ -95,7 +101,7 @@ def _add_model(lab: TestClient, tiny_library: Path, *, task: str = "overhand", q
     for k, segment in enumerate(SEGMENTS):
         weights[names.index(f"cost[{segment}]")] = -(1.0 + 0.7 * k)
     model = QModel(weights, tuple(names), MMQEParams(), provenance={"features": extractor.spec()})
-    with lab.app.state.session_factory() as session:
+    with _session(lab) as session:
         library_id = session.scalar(select(Library.id))
         row = TrainedModel(task=task, feature_set="bias_cost", C=100.0, D=1.0, weights=weights,
                            parameters={"qmodel": model.to_dict()} if qmodel else {}, library_id=library_id)
