@@ -10,6 +10,7 @@ import { Hotkeys } from "./hotkeys.js";
 import { ViewLayers } from "./layers.js";
 import { Player } from "./player.js";
 import { progressText } from "./progress.js";
+import { describeOffer, orderFields } from "./start_order.js";
 
 const $ = (id) => document.getElementById(id);
 
@@ -94,7 +95,7 @@ function normalize(raw) {
 const versioned = () => ({ expected_version: state.current?.version ?? null });
 
 const api = {
-  start: (task, seed, from) => post("/api/executions", { task, ...(seed === null ? {} : { seed }), ...(from ? { initial_state_from: from } : {}) }),
+  start: (task, seed, from, order) => post("/api/executions", { task, ...(seed === null ? {} : { seed }), ...(from ? { initial_state_from: from } : {}), ...orderFields(order) }),
   current: (id) => get(`/api/executions/${id}/current`),
   simulate: (id, step, count) => post(`/api/executions/${id}/steps/${step}/simulate`, { count }),
   commit: (id, step, segment, candidateId, unsure) => post(`/api/executions/${id}/commit`, { step, segment, candidate_id: candidateId ?? null, unsure, ...versioned() }),
@@ -489,9 +490,11 @@ async function startExecution(event) {
   const task = $("task").value;
   const seedText = $("seed").value.trim();
   const seed = seedText === "" ? null : parseInt(seedText, 10);
+  $("start-offer").textContent = "";
   layers.show("Preparing a start state and ranking the demonstrations…");
-  const result = await act("start", () => api.start(task, seed, $("start-from").value || null));
+  const result = await act("start", () => api.start(task, seed, $("start-from").value || null, $("start-order").value));
   if (result === undefined) { layers.show(null); return; }
+  $("start-offer").textContent = describeOffer(result.start_offer);
   const id = result.id ?? result.execution_id ?? result.execution?.id;
   localStorage.setItem("knotlab.task", task);
   $("seed").value = "";
