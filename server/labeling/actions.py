@@ -297,7 +297,7 @@ def mark_failure(session: Session, ctx: LabelingContext, execution_id: int, body
     session.add(FailureState(task=execution.task, execution_id=execution.id, step_id=step.id, state=step.state,
                              cloud_xyz=step.cloud_xyz, labeler_id=labeler.id))
     execution.status = ExecutionStatus.FAILED
-    execution.failure_cause = f"step {step.index} marked as a failure state by {labeler.name}"
+    execution.failure_cause = f"step {step.index + 1} marked as a failure state by {labeler.name}"  # counted from 1
     execution.finished_at = utcnow()
     _commit_or_conflict(session, execution)
     ctx.simulator.drop_step(step.id)

@@ -3,9 +3,14 @@ from __future__ import annotations
 import datetime as dt
 from typing import Any
 
-from pydantic import BaseModel
+from pydantic import BaseModel, Field
 
 from db.models import TrainedModel
+
+
+def _n_executions(snapshot: Any) -> int | None:
+    ids = snapshot.get("execution_ids") if isinstance(snapshot, dict) else None
+    return len(ids) if isinstance(ids, list) else None
 
 
 class TrainedModelSummary(BaseModel):
@@ -17,6 +22,9 @@ class TrainedModelSummary(BaseModel):
     D: float
     n_weights: int
     n_labelled_steps: int
+    n_labelled_executions: int | None = Field(
+        default=None, description="Executions in the training set (label_snapshot's execution_ids; null: not recorded)."
+    )
     library: str | None
     job_id: int | None
     created_at: dt.datetime
@@ -32,6 +40,7 @@ class TrainedModelSummary(BaseModel):
             D=model.D,
             n_weights=int(model.weights.size),
             n_labelled_steps=model.n_labelled_steps,
+            n_labelled_executions=_n_executions(model.label_snapshot),
             library=model.library.name if model.library is not None else None,
             job_id=model.job_id,
             created_at=model.created_at,

@@ -11,6 +11,7 @@ let kinds = [];
 let lastJobStatus = new Map();
 let models = [];
 let tasksSeen = new Set();
+let serverTasks = []; // GET /api/tasks: the job form's task choices
 
 // ---------------------------------------------------------------- labels and executions
 
@@ -84,7 +85,13 @@ function paramField(name, raw, root, required) {
   const help = s.description ? el("span", { class: "hint" }, s.description) : null;
   let input;
   const enumValues = s.enum ?? (s.const !== undefined ? [s.const] : null);
-  if (enumValues) {
+  if (name === "task" && s.type === "string" && !enumValues && serverTasks.length) {
+    // The server's tasks (GET /api/tasks), those with a loaded library first.
+    const tasks = [...serverTasks].sort((a, b) => Number(!a.library) - Number(!b.library));
+    input = el("select", { id, name }, ...tasks.map((t) => el("option", { value: t.name, title: t.library_error ?? t.library },
+      t.library ? t.name : `${t.name} (no library loaded)`)));
+    input.dataset.kind = "string";
+  } else if (enumValues) {
     input = el("select", { id, name },
       ...(s.nullable || (!required && def === undefined) ? [el("option", { value: "" }, "—")] : []),
       ...enumValues.map((v) => el("option", { value: JSON.stringify(v), selected: v === def }, String(v))));
@@ -251,20 +258,23 @@ async function refreshResults() {
     chartBox.replaceChildren(successChart(newest.map((r) => ({ task: r.task, policy: policyName(r), rate: r.success_rate, low: r.wilson_low, high: r.wilson_high, n: r.n_episodes }))));
   } else chartBox.replaceChildren(el("p", { class: "empty" }, "No evaluations yet: start an evaluate job."));
 
-  // Learning curve: runs of trained models, x = labelled executions in the model's training set.
+  // Learning curve: runs of trained models, x = labelled executions in the model's training set (labelled
+  // steps if a model does not say how many executions: one quantity on the axis and in the caption).
   const series = new Map();
-  let xLabel = "labelled executions";
-  for (const r of runs) {
+  const evaluated = runs.filter((r) => byId.has(r.model_id));
+  const byExecutions = evaluated.every((r) => Number.isInteger(byId.get(r.model_id).n_labelled_executions));
+  const xLabel = byExecutions ? "labelled executions" : "labelled steps";
+  for (const r of evaluated) {
     const m = byId.get(r.model_id);
-    if (!m) continue;
-    let x = m.n_labelled_executions ?? m.label_snapshot?.n_executions;
-    if (x === undefined || x === null) { x = m.n_labelled_steps; xLabel = "labelled steps"; }
+    const x = byExecutions ? m.n_labelled_executions : m.n_labelled_steps;
     const name = `${r.task} (${r.state_set})`;
     const s = series.get(name) ?? { name, points: new Map() };
     const prev = s.points.get(x);
     if (!prev || prev.id < r.id) s.points.set(x, { x, rate: r.success_rate, low: r.wilson_low, high: r.wilson_high, id: r.id });
     series.set(name, s);
   }
+  document.getElementById("learning-caption").textContent =
+    `Learning curve: MMQE success rate against the number of ${xLabel} it was trained on (band: 95% Wilson interval)`;
   const learnBox = document.getElementById("learning-chart");
   if (series.size) learnBox.replaceChildren(learningCurve([...series.values()].map((s) => ({ name: s.name, points: [...s.points.values()] })), { xLabel }));
   else learnBox.replaceChildren(el("p", { class: "empty" }, "No evaluated models yet: train, then evaluate."));
@@ -317,6 +327,7 @@ function updateExportLink() {
 async function loadTasks() {
   // The server's registered tasks (GET /api/tasks): the export choices and the library downloads.
   const tasks = (await get("/api/tasks")).items;
+  serverTasks = tasks;
   for (const t of tasks) tasksSeen.add(t.name);
   refreshExportTasks();
   renderLibraryExports(tasks);
@@ -353,11 +364,11 @@ async function main() {
   document.getElementById("export-reviewed").addEventListener("change", updateExportLink);
   await setupIdentity(document.getElementById("identity"));
   refreshHealth();
+  await guard(loadTasks, "tasks")(); // before the job form: its task choices
   await guard(refreshResults, "results")();
   await guard(loadKinds, "job kinds")();
   refreshJobs();
   guard(refreshLabels, "labels")();
-  await guard(loadTasks, "tasks")();
   setInterval(guard(refreshLabels, "labels"), 10000);
   setInterval(guard(refreshResults, "results"), 15000);
   document.body.dataset.ready = "1";

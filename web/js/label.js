@@ -97,7 +97,7 @@ const versioned = () => ({ expected_version: state.current?.version ?? null });
 const api = {
   start: (task, seed, from, order) => post("/api/executions", { task, ...(seed === null ? {} : { seed }), ...(from ? { initial_state_from: from } : {}), ...orderFields(order) }),
   current: (id) => get(`/api/executions/${id}/current`),
-  simulate: (id, step, count) => post(`/api/executions/${id}/steps/${step}/simulate`, { count }),
+  simulate: (id, step, count, segments) => post(`/api/executions/${id}/steps/${step}/simulate`, segments ? { segments } : { count }),
   commit: (id, step, segment, candidateId, unsure) => post(`/api/executions/${id}/commit`, { step, segment, candidate_id: candidateId ?? null, unsure, ...versioned() }),
   failure: (id, step) => post(`/api/executions/${id}/failure`, { step, ...versioned() }),
   undo: (id) => post(`/api/executions/${id}/undo`, versioned()),
@@ -153,7 +153,7 @@ function pullSpan(c) {
 function candidateItem(c, index) {
   const selected = index === state.selected;
   const busy = c.status === "pending" || c.status === "queued" || c.status === "running";
-  const busyText = { pending: "not simulated (m)", queued: "queued", running: "simulating" }[c.status];
+  const busyText = { pending: c.modelPick ? "not simulated" : "not simulated (m)", queued: "queued", running: "simulating" }[c.status];
   const outcome = busy
     ? el("span", { class: "outcome" }, c.status === "running" ? el("span", { class: "spinner", "aria-hidden": "true" }) : null, ` ${busyText}`)
     : el("span", { class: `outcome ${c.kind}`, title: c.failure ?? c.error ?? c.knot ?? "" }, OUTCOME_TEXT[c.kind] ?? c.kind);
@@ -191,6 +191,7 @@ function render() {
   if (!open) {
     list.replaceChildren();
     $("candidate-summary").textContent = "";
+    $("simulate-pick").hidden = true;
     updateButtons();
     return;
   }
@@ -217,6 +218,11 @@ function render() {
   $("candidate-summary").textContent = cands.length
     ? `${done} of ${cands.length} simulated${pick ? ` · model's pick: ${pick.segment} (rank ${pick.rank + 1})` : ""}` : "";
   document.body.dataset.candidatesDone = String(done);
+  // The model's pick may rank far down by cost, beyond what "simulate more" reaches: offer it by name.
+  const offer = $("simulate-pick");
+  offer.hidden = !(pick && pick.status === "pending");
+  if (pick) offer.textContent = `Simulate the model's pick: ${pick.segment} (rank ${pick.rank + 1})`;
+  offer.dataset.segment = pick?.segment ?? "";
   showProgress();
   updateButtons();
 }
@@ -236,7 +242,7 @@ function updateButtons() {
   const open = Boolean(cur) && cur.status === "in_progress";
   const c = selectedCandidate();
   $("commit").disabled = $("commit-unsure").disabled = state.busy || !open || !c || c.status !== "done" || Boolean(c.failure);
-  for (const id of ["failure", "skip", "resample", "more"]) $(id).disabled = state.busy || !open;
+  for (const id of ["failure", "skip", "resample", "more", "simulate-pick"]) $(id).disabled = state.busy || !open;
   $("undo").disabled = state.busy || !cur || !cur.canUndo;
 }
 
@@ -484,6 +490,17 @@ async function simulateMore() {
   }
 }
 
+async function simulatePick() {
+  const cur = state.current;
+  const pick = cur?.candidates.find((c) => c.modelPick);
+  if (!cur || cur.status !== "in_progress" || !pick) return;
+  const result = await act("simulate", () => api.simulate(cur.id, cur.stepIndex, null, [pick.segment]));
+  if (result !== undefined) {
+    say(result.queued.length ? `simulating the model's pick ${pick.segment}` : `${pick.segment} is simulated or queued already`);
+    await reload();
+  }
+}
+
 async function startExecution(event) {
   event?.preventDefault();
   if (!labeler()) { say("choose or register a labeler at the top first", "error"); $("labeler-select")?.focus(); return; }
@@ -605,6 +622,7 @@ async function main() {
   $("skip").addEventListener("click", skip);
   $("resample").addEventListener("click", resample);
   $("more").addEventListener("click", simulateMore);
+  $("simulate-pick").addEventListener("click", simulatePick);
   $("help-button").addEventListener("click", toggleHelp);
   await loadTasks();
   await setupIdentity($("identity"), () => listResumable());

@@ -60,7 +60,7 @@ function render() {
   section.dataset.execution = s.execution_id;
   section.dataset.step = s.step;
   section.dataset.state = s.review_state;
-  $("step-title").textContent = `${s.step} of execution #${s.execution_id} (${s.task})`;
+  $("step-title").textContent = `${s.step + 1} of execution #${s.execution_id} (${s.task})`; // counted from 1
   $("step-facts").replaceChildren(
     ...fact("Labelled by", s.labeler ?? "—", s.committed_at ? ` · ${fmtTime(s.committed_at)}` : ""),
     ...fact("Committed", el("strong", {}, s.action), s.unsure ? " (marked unsure)" : "",
@@ -133,7 +133,7 @@ async function submit(verdict, reason = null) {
   state.busy = true;
   try {
     const answer = await post(`/api/executions/${s.execution_id}/steps/${s.step}/review`, { verdict, reason });
-    say(`step ${answer.step} of #${answer.execution_id}: ${verdict}`, "good");
+    say(`step ${answer.step + 1} of #${answer.execution_id}: ${verdict}`, "good");
     await loadNext();
   } catch (error) {
     say(error.message, "error");
