@@ -75,7 +75,7 @@ def add_model(server: LiveServer, library_path: Path, prefer: str) -> int:
         engine.dispose()
 
 
-@pytest.mark.slow  # the first scores of a model on a step: ~25 s on the shared machine
+@pytest.mark.slow  # a model's first scores of a step: ~25 s cold (its registrations compile), ~4 s warm
 def test_the_models_pick_far_down_by_cost_is_offered_for_simulation(
         server: LiveServer, new_page: PageFactory, tiny_library_file: Path) -> None:
     execution_id, candidates = start(server)
@@ -132,14 +132,18 @@ def test_the_review_page_counts_steps_from_1(server: LiveServer, new_page: PageF
     expect(page.locator("#status")).to_contain_text(f"step 1 of #{execution_id}: accepted")
 
 
-def add_evaluated_model(server: LiveServer) -> None:
+@pytest.fixture(scope="module")
+def evaluated_model(server: LiveServer) -> None:
     """A model trained on 2 executions (5 steps), evaluated once: one learning-curve point."""
+    with server.api() as api:
+        n_executions = api.get("/api/executions").json()["total"]
+    for _ in range(max(0, 2 - n_executions)):
+        start(server)
     engine = create_db_engine(server.db_url)
     try:
         with create_session_factory(engine)() as session:
             ids = list(session.scalars(select(Execution.id).limit(2)))
-            assert len(ids) == 2
-            # No library: the label page's newest-model scores stay the other test's model.
+            # No library: the label page's newest-model scores stay those of the model-pick test's model.
             model = TrainedModel(task="overhand", feature_set="bias_cost", C=100.0, D=1.0, weights=np.zeros(3),
                                  label_snapshot={"execution_ids": ids}, n_labelled_steps=5)
             session.add(EvaluationRun(policy="reactive", task="overhand", state_set="holdout", model=model,
@@ -150,30 +154,35 @@ def add_evaluated_model(server: LiveServer) -> None:
         engine.dispose()
 
 
-def test_dashboard_tasks_learning_curve_and_charts_in_view(server: LiveServer, new_page: PageFactory) -> None:
-    with server.api() as api:
-        n_executions = api.get("/api/executions").json()["total"]
-    for _ in range(max(0, 2 - n_executions)):
-        start(server)
-    add_evaluated_model(server)
+def open_dashboard(server: LiveServer, new_page: PageFactory) -> Any:
     page = new_page(labeler="alice", width=1400, height=900)
     page.goto(f"{server.url}/dashboard")
     expect(page.locator("body[data-ready='1']")).to_have_count(1)
+    return page
 
-    # The job form's task is a choice of the server's tasks (GET /api/tasks), not a free text field.
+
+def test_the_job_forms_task_is_a_choice_of_the_servers_tasks(server: LiveServer, new_page: PageFactory) -> None:
+    page = open_dashboard(server, new_page)
     page.select_option("#job-kind", "train")
-    task = page.locator("#param-task")
+    task = page.locator("#param-task")  # GET /api/tasks, not a free text field
     expect(task).to_have_js_property("tagName", "SELECT")
     assert task.locator("option").all_text_contents() == ["overhand", "figure_eight (no library loaded)"]
     assert task.locator("option").evaluate_all("(os) => os.map((o) => o.value)") == ["overhand", "figure_eight"]
 
-    # The learning curve: its caption and its axis name the same quantity (executions, as the model says).
-    axis = page.locator("#learning-chart svg text.axis-label").last
+
+@pytest.mark.usefixtures("evaluated_model")
+def test_the_learning_curves_caption_and_axis_name_one_quantity(server: LiveServer, new_page: PageFactory) -> None:
+    page = open_dashboard(server, new_page)
+    axis = page.locator("#learning-chart svg text.axis-label").last  # (the first is the y axis)
     expect(axis).to_have_text("labelled executions")
     expect(page.locator("#learning-caption")).to_contain_text("the number of labelled executions it was trained on")
     expect(page.locator("#learning-chart svg circle title")).to_have_text(re.compile(r"after 2 labelled executions$"))
 
-    # Both charts are in view as the page opens, above the job form.
+
+@pytest.mark.usefixtures("evaluated_model")
+def test_the_charts_are_in_view_above_the_job_form(server: LiveServer, new_page: PageFactory) -> None:
+    page = open_dashboard(server, new_page)
+    expect(page.locator("#learning-chart svg circle")).to_have_count(1)
     form = page.locator("#job-form").bounding_box()
     assert form is not None
     for chart in ("#success-chart svg", "#learning-chart svg"):
