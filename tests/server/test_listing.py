@@ -12,7 +12,7 @@ from tests.db.sample_data import populate
 
 @pytest.fixture
 def ids(client: TestClient):  # noqa: ANN201
-    with client.app.state.session_factory() as session:
+    with client.app.state.session_factory() as session:  # type: ignore[attr-defined]
         return populate(session)
 
 
@@ -39,7 +39,7 @@ def test_executions(client: TestClient, ids) -> None:  # noqa: ANN001
 
 
 def test_models_and_evaluations(client: TestClient, ids) -> None:  # noqa: ANN001
-    with client.app.state.session_factory() as session:
+    with client.app.state.session_factory() as session:  # type: ignore[attr-defined]
         model = TrainedModel(
             task="overhand",
             feature_set="bias+regcost",
@@ -81,6 +81,7 @@ def test_models_and_evaluations(client: TestClient, ids) -> None:  # noqa: ANN00
     models = client.get("/api/models").json()
     assert models["total"] == 1
     assert models["items"][0]["n_weights"] == 3 and models["items"][0]["library"] == "overhand-v1"
+    assert models["items"][0]["n_labelled_executions"] == 2  # the learning curve's x (label_snapshot's executions)
     detail = client.get(f"/api/models/{model_id}").json()
     assert detail["weights"] == [0.5, -1.5, 2.0] and detail["label_snapshot"]["execution_ids"] == ids.executions[:2]
     assert client.get("/api/models", params={"task": "figure_eight"}).json()["total"] == 0
