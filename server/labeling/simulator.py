@@ -42,6 +42,7 @@ from typing import Any, Literal
 
 import numpy as np
 from sqlalchemy import select, update
+from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session, sessionmaker
 
 from core.benchmark.mdp import MDPParams
@@ -152,9 +153,12 @@ class SimulationService:
                                    single_process_serial=False)
         self._writer = threading.Thread(target=self._write_loop, name="candidate-writer", daemon=True)
         self._writer.start()
-        with self.session_factory() as session:
-            earlier = session.scalars(select(Candidate.sim_seconds).where(Candidate.sim_seconds.is_not(None))
-                                      .order_by(Candidate.updated_at.desc()).limit(RECENT_SIMULATIONS)).all()
+        try:
+            with self.session_factory() as session:
+                earlier = session.scalars(select(Candidate.sim_seconds).where(Candidate.sim_seconds.is_not(None))
+                                          .order_by(Candidate.updated_at.desc()).limit(RECENT_SIMULATIONS)).all()
+        except OperationalError:  # a database without the schema (the service used on its own): no history
+            earlier = []
         with self._lock:
             self._recent_seconds.extend(float(x) for x in reversed(earlier) if x is not None)
 

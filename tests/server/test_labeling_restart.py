@@ -42,6 +42,7 @@ def lab_server(tmp_path: Path, tiny_library: Path):  # type: ignore[no-untyped-d
         server.process.wait(10)
 
 
+@pytest.mark.slow  # 50 s: two server starts and real simulations; CI's slow suite keeps it
 def test_sigkill_during_labeling(lab_server: Server) -> None:
     lab_server.start()
     with httpx.Client(base_url=lab_server.url, timeout=30) as api:

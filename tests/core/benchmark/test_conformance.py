@@ -10,7 +10,10 @@ from core.benchmark import conformance
 from core.benchmark.tasks import TASKS
 
 
-@pytest.mark.parametrize("task", sorted(TASKS))
+# The figure-eight's check (about 40 s: its library replays are four times an overhand's) runs in the
+# slow suite; the default suite keeps the overhand's.
+@pytest.mark.parametrize("task", [pytest.param(t, marks=pytest.mark.slow) if t == "figure_eight" else t
+                                  for t in sorted(TASKS)])
 def test_every_registered_task_conforms(task: str) -> None:
     conformance.check_task(task)
 
