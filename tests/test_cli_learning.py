@@ -92,6 +92,7 @@ def test_report_without_labels_names_the_command_to_run(tmp_path: Path, capsys: 
     assert "knotlab label --auto --task overhand" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # 30 s: two labelling runs (the default suite's 15-minute budget)
 def test_label_resumes_the_same_executions_and_refuses_another_seed(
         tiny_library_path: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from core.benchmark.tasks import draw_seeds

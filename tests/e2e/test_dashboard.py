@@ -126,6 +126,7 @@ def test_throughput_and_agreement_per_labeller(server: LiveServer, new_page: Pag
     screenshot(page, "dashboard-labellers")
 
 
+@pytest.mark.slow  # 40 s: a real train job, then a real evaluate job (the default suite's 15-minute budget)
 def test_train_from_the_page_then_evaluate_the_model(server: LiveServer, new_page: PageFactory) -> None:
     page = new_page(labeler="alice")
     page.goto(f"{server.url}/dashboard")

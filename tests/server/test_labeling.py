@@ -56,6 +56,7 @@ def _sse_until_idle(client: TestClient, execution_id: int) -> list[tuple[str, di
     return events
 
 
+@pytest.mark.slow  # 35 s: three steps of real simulations (the default suite's 15-minute budget)
 def test_full_execution_to_the_knot(lab: TestClient, db_url: str, tmp_path: Path) -> None:
     created = lab.post("/api/executions", json=START, headers=ALICE)
     assert created.status_code == 201, created.text

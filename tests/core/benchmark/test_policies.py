@@ -65,6 +65,7 @@ def test_trained_reactive_imitates_the_demo(tiny_library: DemoLibrary, model: QM
         assert len({policy.choose(moved, cloud, context=CTX).action for _ in range(3)}) == 1
 
 
+@pytest.mark.slow  # 15 s (the default suite's 15-minute budget)
 def test_lookahead_stops_at_a_knot_and_reuses_its_simulation(tiny_library: DemoLibrary, model: QModel) -> None:  # noqa: F811
     ex = FeatureExtractor(tiny_library, "bias_cost")
     with Transition(MDPParams()) as transition:

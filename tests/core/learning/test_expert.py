@@ -34,6 +34,7 @@ def test_expert_labels_the_best_candidate_and_keeps_every_verdict(tiny_library: 
         assert all(c.knot_type for c in step.candidates)  # each one simulated, with its verdict
 
 
+@pytest.mark.slow  # 13 s (the default suite's 15-minute budget)
 def test_expert_keeps_no_labels_when_the_knot_is_out_of_reach(tiny_library: DemoLibrary) -> None:  # noqa: F811
     config = EpisodeConfig.for_task("overhand")
     expert = Expert(tiny_library, config=config, params=ExpertParams(n_candidates=1, n_rollouts=0))

@@ -27,6 +27,7 @@ def test_oracle_labels_one_execution_to_the_knot(tiny_library: DemoLibrary) -> N
     assert run.steps[0].candidates[0].segment == "demo0-seg01"
 
 
+@pytest.mark.slow  # 25 s (the default suite's 15-minute budget)
 def test_broadening_passes_reuse_simulations_and_record_candidates_once(tiny_library: DemoLibrary) -> None:  # noqa: F811
     config = EpisodeConfig.for_task("overhand")
     oracle = Oracle(tiny_library, config=config, params=OracleParams(n_candidates=4, max_simulations=6, broaden=(1,)))
