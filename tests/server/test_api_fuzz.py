@@ -31,7 +31,7 @@ from tests.server.conftest import FAST_JOBS, LOCAL_CLIENT
 
 pytestmark = pytest.mark.slow
 
-EXAMPLES_PER_OPERATION = 60
+EXAMPLES_PER_OPERATION = 60  # 44 operations: under a minute alone
 # The event stream of an execution runs until the client leaves unless asked to stop when idle.
 FORCED_QUERY = {"/api/executions/{execution_id}/events": {"stop_when_idle": "true"}}
 
