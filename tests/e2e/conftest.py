@@ -172,3 +172,35 @@ def labeling_server(tmp_path_factory: pytest.TempPathFactory, tiny_library_file:
             assert api.post("/api/labelers", json={"name": name}).status_code in (201, 409)
     yield live
     live.stop()
+
+
+def add_bias_cost_model(db_url: str, library_path: Path, weight_of: dict[str, float]) -> int:
+    """A bias_cost Q-model row of the loaded tiny overhand library: ``weight_of`` names the nonzero
+    feature weights (e.g. ``{"bias[seg01]": 5.0}``). Returns its id."""
+    import numpy as np
+    from sqlalchemy import select
+
+    from core.demos.library import read_library
+    from core.learning.features import FeatureExtractor
+    from core.learning.mmqe import MMQEParams
+    from core.learning.qmodel import QModel
+    from db.models import Library, TrainedModel
+    from db.session import create_db_engine, create_session_factory
+
+    extractor = FeatureExtractor(read_library(library_path), "bias_cost")
+    names = list(extractor.feature_names)
+    weights = np.zeros(len(names))
+    for name, weight in weight_of.items():
+        weights[names.index(name)] = weight
+    model = QModel(weights, tuple(names), MMQEParams(), provenance={"features": extractor.spec()})
+    engine = create_db_engine(db_url)
+    try:
+        with create_session_factory(engine)() as session:
+            library_id = session.scalars(select(Library.id).where(Library.task == "overhand")).one()
+            row = TrainedModel(task="overhand", feature_set="bias_cost", C=100.0, D=1.0, weights=weights,
+                               parameters={"qmodel": model.to_dict()}, library_id=library_id)
+            session.add(row)
+            session.commit()
+            return row.id
+    finally:
+        engine.dispose()

@@ -19,9 +19,9 @@ import pytest
 from playwright.sync_api import expect
 from sqlalchemy import select
 
-from db.models import EvaluationRun, Execution, Library, TrainedModel
+from db.models import EvaluationRun, Execution, TrainedModel
 from db.session import create_db_engine, create_session_factory
-from tests.e2e.conftest import LiveServer, PageFactory, labeling_env, screenshot
+from tests.e2e.conftest import LiveServer, PageFactory, add_bias_cost_model, labeling_env, screenshot
 from tests.e2e.test_dashboard import add_tiny_execution
 
 
@@ -52,27 +52,7 @@ def start(server: LiveServer) -> tuple[int, list[dict[str, Any]]]:
 
 def add_model(server: LiveServer, library_path: Path, prefer: str) -> int:
     """A bias_cost Q-model of the loaded tiny library that prefers segment ``prefer`` at every state."""
-    from core.demos.library import read_library
-    from core.learning.features import FeatureExtractor
-    from core.learning.mmqe import MMQEParams
-    from core.learning.qmodel import QModel
-
-    extractor = FeatureExtractor(read_library(library_path), "bias_cost")
-    names = list(extractor.feature_names)
-    weights = np.zeros(len(names))
-    weights[names.index(f"bias[{prefer}]")] = 5.0
-    model = QModel(weights, tuple(names), MMQEParams(), provenance={"features": extractor.spec()})
-    engine = create_db_engine(server.db_url)
-    try:
-        with create_session_factory(engine)() as session:
-            library_id = session.scalars(select(Library.id).where(Library.task == "overhand")).one()
-            row = TrainedModel(task="overhand", feature_set="bias_cost", C=100.0, D=1.0, weights=weights,
-                               parameters={"qmodel": model.to_dict()}, library_id=library_id)
-            session.add(row)
-            session.commit()
-            return row.id
-    finally:
-        engine.dispose()
+    return add_bias_cost_model(server.db_url, library_path, {f"bias[{prefer}]": 5.0})
 
 
 @pytest.mark.slow  # a model's first scores of a step: ~25 s cold (its registrations compile), ~4 s warm

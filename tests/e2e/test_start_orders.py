@@ -12,11 +12,10 @@ from typing import Any
 import numpy as np
 import pytest
 from playwright.sync_api import expect
-from sqlalchemy import select
 
-from db.models import Execution, Library, TrainedModel
+from db.models import Execution
 from db.session import create_db_engine, create_session_factory
-from tests.e2e.conftest import TINY_SEGMENTS, LiveServer, PageFactory, screenshot
+from tests.e2e.conftest import TINY_SEGMENTS, LiveServer, PageFactory, add_bias_cost_model, screenshot
 from tests.e2e.test_labeling import choose_by_keyboard, start_execution, wait_step
 
 pytestmark = pytest.mark.slow  # real candidate simulations: minutes on the shared machine
@@ -86,28 +85,8 @@ def test_bob_labels_the_start_alice_labelled_and_the_dashboard_shows_their_agree
 
 def add_model(server: LiveServer, library_path: Path) -> int:
     """A bias_cost model whose margin between its two best actions depends on the state."""
-    from core.demos.library import read_library
-    from core.learning.features import FeatureExtractor
-    from core.learning.mmqe import MMQEParams
-    from core.learning.qmodel import QModel
-
-    extractor = FeatureExtractor(read_library(library_path), "bias_cost")
-    names = list(extractor.feature_names)
-    weights = np.zeros(len(names))
-    for k, segment in enumerate(TINY_SEGMENTS):
-        weights[names.index(f"cost[{segment}]")] = -(1.0 + 0.7 * k)
-    model = QModel(weights, tuple(names), MMQEParams(), provenance={"features": extractor.spec()})
-    engine = create_db_engine(server.db_url)
-    try:
-        with create_session_factory(engine)() as session:
-            library_id = session.scalars(select(Library.id).where(Library.task == "overhand")).one()
-            row = TrainedModel(task="overhand", feature_set="bias_cost", C=100.0, D=1.0, weights=weights,
-                               parameters={"qmodel": model.to_dict()}, library_id=library_id)
-            session.add(row)
-            session.commit()
-            return row.id
-    finally:
-        engine.dispose()
+    return add_bias_cost_model(server.db_url, library_path,
+                               {f"cost[{segment}]": -(1.0 + 0.7 * k) for k, segment in enumerate(TINY_SEGMENTS)})
 
 
 def test_least_sure_first_starts_where_the_model_is_least_sure(

@@ -103,6 +103,24 @@ export class Hotkeys {
     return el("div", { class: "keys-editor" }, el("table", {}, el("tbody", {}, ...rows)), reset, message);
   }
 
+  // The page's shortcut list (the <dl> in #shortcut-list; extra rows as for list()) and buttons drawn
+  // now and after every rebinding; returns the toggle of the #help dialog, which holds the editor.
+  helpDialog(extra = []) {
+    const show = () => {
+      document.querySelector("#shortcut-list dl").replaceWith(this.list(extra));
+      this.labelButtons();
+    };
+    show();
+    return () => {
+      const dialog = document.getElementById("help");
+      if (dialog.open) dialog.close();
+      else {
+        document.getElementById("help-body").replaceChildren(this.editor(show));
+        dialog.showModal();
+      }
+    };
+  }
+
   // Each action's button (action.button: an element id) shows and announces its current keys.
   labelButtons() {
     for (const action of this.actions) {

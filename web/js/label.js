@@ -572,19 +572,7 @@ const hotkeys = new Hotkeys("label", [
 
 const DIGITS = [[[el("kbd", {}, "1"), "…", el("kbd", {}, "9")], "candidate by position"]];
 
-function showShortcuts() {
-  $("shortcut-list").querySelector("dl").replaceWith(hotkeys.list(DIGITS));
-  hotkeys.labelButtons();
-}
-
-function toggleHelp() {
-  const dialog = $("help");
-  if (dialog.open) dialog.close();
-  else {
-    $("help-body").replaceChildren(hotkeys.editor(showShortcuts));
-    dialog.showModal();
-  }
-}
+const toggleHelp = hotkeys.helpDialog(DIGITS);
 
 function onKey(event) {
   if (event.ctrlKey || event.metaKey || event.altKey) return;
@@ -612,7 +600,6 @@ function onKey(event) {
 // ---------------------------------------------------------------- start
 
 async function main() {
-  showShortcuts();
   document.addEventListener("keydown", onKey);
   $("start-form").addEventListener("submit", startExecution);
   $("commit").addEventListener("click", () => commit());

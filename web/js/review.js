@@ -168,19 +168,7 @@ const hotkeys = new Hotkeys("review", [
   { id: "help", label: "shortcuts (and changing them)", keys: ["?"], run: () => toggleHelp(), button: "help-button" },
 ]);
 
-function showShortcuts() {
-  $("shortcut-list").querySelector("dl").replaceWith(hotkeys.list());
-  hotkeys.labelButtons();
-}
-
-function toggleHelp() {
-  const dialog = $("help");
-  if (dialog.open) dialog.close();
-  else {
-    $("help-body").replaceChildren(hotkeys.editor(showShortcuts));
-    dialog.showModal();
-  }
-}
+const toggleHelp = hotkeys.helpDialog();
 
 function onKey(event) {
   if (event.ctrlKey || event.metaKey || event.altKey) return;
@@ -201,7 +189,6 @@ async function loadTasks() {
 }
 
 async function main() {
-  showShortcuts();
   document.addEventListener("keydown", onKey);
   $("help-button").addEventListener("click", toggleHelp);
   $("accept").addEventListener("click", () => submit("accepted"));
