@@ -143,5 +143,5 @@ async def proxy_websocket(websocket: WebSocket, execution_id: int, view_key: str
         # viser may not answer the closing handshake promptly: never let a gone page hold the handler.
         with contextlib.suppress(TimeoutError, websockets.WebSocketException, OSError):
             await asyncio.wait_for(upstream.close(), timeout=2.0)
-        with contextlib.suppress(RuntimeError):
+        with contextlib.suppress(RuntimeError, WebSocketDisconnect):  # the page may be gone already
             await websocket.close()

@@ -52,7 +52,12 @@ def choose_by_keyboard(page: Any, segment: str) -> None:
 
 
 def wait_step(page: Any, index: int) -> None:
-    expect(page.locator("#step-counter")).to_have_attribute("data-step", str(index), timeout=90_000)
+    try:
+        expect(page.locator("#step-counter")).to_have_attribute("data-step", str(index), timeout=90_000)
+    except AssertionError as error:  # say what the page said, and where its keys went
+        focused = page.evaluate("document.activeElement ? document.activeElement.outerHTML.slice(0, 120) : null")
+        raise AssertionError(f"{error}\nstatus: {page.locator('#status').text_content()!r}\n"
+                             f"focused: {focused}\npage errors: {page.errors[-5:]}") from None
 
 
 def steps_in_db(server: LiveServer, execution_id: int) -> list[Step]:
@@ -181,6 +186,7 @@ def test_two_labelers_at_once(labeling_server: LiveServer, new_page: PageFactory
     alice.keyboard.press("Enter")
     wait_step(alice, 1)
     expect(bob.locator("#step-counter")).to_have_attribute("data-step", "0")  # bob's view did not move
+    expect(bob.locator(f'#candidates li[data-segment="{TINY_SEGMENTS[0]}"]')).to_have_attribute("aria-selected", "true")
     bob.keyboard.press("Enter")
     wait_step(bob, 1)
     for execution_id, name in zip(ids, ("alice", "bob"), strict=True):
