@@ -14,7 +14,8 @@ cd "$(dirname "$0")/.."
 KNOTLAB=.venv/bin/knotlab
 TASKS=${TASKS:-"overhand figure_eight"}
 ROWS=${ROWS:-"nn reactive reactive_ee lookahead_w2_d5 lookahead_w3_d3"}
-N_LABELS=${N_LABELS:-130}  # a larger N_LABELS later labels only the executions not yet in the file
+N_LABELS=${N_LABELS:-}  # default: as many executions as the committed labels hold (130 without them);
+                        # a larger N_LABELS labels only the executions not yet in the file
 N_EVAL=${N_EVAL:-100}      # first N evaluation states; a larger N_EVAL later runs only the states added
 TUNE_N=${TUNE_N:-50}
 TABLE2=${TABLE2:-1}
@@ -23,6 +24,12 @@ TUNE=${TUNE:-1}  # 0: the paper's C and D (the report says so)
 # the labeler that made its committed file (its `labeler` attribute; the oracle's files predate it),
 # a task without one labels afresh with knotlab label's default, the judging expert. LABEL_ARGS
 # overrides both.
+executions_in() {  # labelled executions in a labels file (those that reached the knot and those that did not)
+    .venv/bin/python -c 'import sys
+from core.learning.labels import read_labels
+labels = read_labels(sys.argv[1])
+print(len({r.execution_id for r in labels.runs} | {f.execution_id for f in labels.all_failures}))' "$1"
+}
 labeler_of() {
     [ -f "$1" ] || { echo expert; return; }
     .venv/bin/python -c 'import sys, h5py; print(h5py.File(sys.argv[1], "r").attrs.get("labeler", "oracle"))' "$1"
@@ -39,8 +46,10 @@ for task in $TASKS; do
         cp "docs/results/$task/labels.h5" "runs/$task/labels.h5"
     fi
     label_args=${LABEL_ARGS:-"--labeler $(labeler_of "runs/$task/labels.h5")"}
+    n_labels=${N_LABELS:-130}
+    [ -n "$N_LABELS" ] || [ ! -f "docs/results/$task/labels.h5" ] || n_labels=$(executions_in "docs/results/$task/labels.h5")
     # shellcheck disable=SC2086
-    $KNOTLAB label --auto --task "$task" --n "$N_LABELS" --resume $label_args
+    $KNOTLAB label --auto --task "$task" --n "$n_labels" --resume $label_args
     [ "$TUNE" = 0 ] || [ -f "runs/$task/tune_reactive_bias_cost.json" ] ||
         $KNOTLAB tune --task "$task" --policy reactive --features bias_cost \
             --C-grid 10,100,1000 --D-grid 1,100 --n "$TUNE_N"
