@@ -51,13 +51,14 @@ def choose_by_keyboard(page: Any, segment: str) -> None:
     expect(item).to_have_attribute("aria-selected", "true")
 
 
-def wait_step(page: Any, index: int) -> None:
+def wait_step(page: Any, index: int, server: LiveServer | None = None) -> None:
     try:
         expect(page.locator("#step-counter")).to_have_attribute("data-step", str(index), timeout=90_000)
-    except AssertionError as error:  # say what the page said, and where its keys went
+    except AssertionError as error:  # say what the page said, where its keys went, what the server did
         focused = page.evaluate("document.activeElement ? document.activeElement.outerHTML.slice(0, 120) : null")
+        log = "\n".join(server.log().splitlines()[-40:]) if server is not None else "-"
         raise AssertionError(f"{error}\nstatus: {page.locator('#status').text_content()!r}\n"
-                             f"focused: {focused}\npage errors: {page.errors[-5:]}") from None
+                             f"focused: {focused}\npage errors: {page.errors[-5:]}\nserver log:\n{log}") from None
 
 
 def steps_in_db(server: LiveServer, execution_id: int) -> list[Step]:
@@ -188,7 +189,7 @@ def test_two_labelers_at_once(labeling_server: LiveServer, new_page: PageFactory
     expect(bob.locator("#step-counter")).to_have_attribute("data-step", "0")  # bob's view did not move
     expect(bob.locator(f'#candidates li[data-segment="{TINY_SEGMENTS[0]}"]')).to_have_attribute("aria-selected", "true")
     bob.keyboard.press("Enter")
-    wait_step(bob, 1)
+    wait_step(bob, 1, labeling_server)
     for execution_id, name in zip(ids, ("alice", "bob"), strict=True):
         steps = steps_in_db(labeling_server, execution_id)
         assert steps[0].action == TINY_SEGMENTS[0] and steps[0].labeler.name == name
