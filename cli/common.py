@@ -84,6 +84,12 @@ def labels_path(args: argparse.Namespace) -> Path:
     return Path(args.labels) if getattr(args, "labels", None) else run_dir(args) / "labels.h5"
 
 
+def labelled_executions(labels: Any) -> int:
+    """Executions in a label set, with those that never reached the knot (only failure states left)."""
+    return len({r.execution_id for r in labels.runs} | {f.execution_id for f in labels.all_failures
+                                                          if f.execution_id is not None})
+
+
 def model_file_name(feature_set: str, C: float, D: float, subset: str = "") -> str:
     return f"{feature_set}_C{C:g}_D{D:g}{subset}.json"
 

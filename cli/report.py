@@ -88,7 +88,7 @@ def _report(args: argparse.Namespace, executor: Executor) -> int:
         labels_sha256 = sha256_file(labels_path)
         n_executions[task] = len(labels.runs)
         sources.append(f"{task}: library `{os.path.relpath(library)}`; labels `{labels_path}` "
-                       f"({_n_searched(labels)} executions, {len(labels.runs)} of them to the knot, "
+                       f"({common.labelled_executions(labels)} executions, {len(labels.runs)} of them to the knot, "
                        f"{labels.n_steps} labelled steps, {len(labels.all_failures)} failure states); "
                        f"the first {n} evaluation states (`core/data/{common.task_spec(task).states_file}`, "
                        f"seed {EVAL_SEED})")
@@ -226,12 +226,6 @@ def _cell(d: dict[str, Any] | None) -> str:
     if d.get("judged_by", "loose") == "loose":
         return cell + " (loose only)"
     return cell + f"; loose {100 * d['loose_summary']['rate']:.0f}%"
-
-
-def _n_searched(labels: Any) -> int:
-    """Executions in a labels file, with those that never reached the knot (only failure states left)."""
-    return len({r.execution_id for r in labels.runs} | {f.execution_id for f in labels.all_failures
-                                                          if f.execution_id is not None})
 
 
 def render_report(tasks: list[str], table1: dict[str, dict[str, Any]], table2: dict[str, dict[str, list[Any]]],

@@ -25,10 +25,8 @@ TUNE=${TUNE:-1}  # 0: the paper's C and D (the report says so)
 # a task without one labels afresh with knotlab label's default, the judging expert. LABEL_ARGS
 # overrides both.
 executions_in() {  # labelled executions in a labels file (those that reached the knot and those that did not)
-    .venv/bin/python -c 'import sys
-from core.learning.labels import read_labels
-labels = read_labels(sys.argv[1])
-print(len({r.execution_id for r in labels.runs} | {f.execution_id for f in labels.all_failures}))' "$1"
+    .venv/bin/python -c 'import sys; from cli.common import labelled_executions; from core.learning.labels import read_labels
+print(labelled_executions(read_labels(sys.argv[1])))' "$1"
 }
 labeler_of() {
     [ -f "$1" ] || { echo expert; return; }
