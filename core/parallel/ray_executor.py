@@ -21,6 +21,7 @@ this executor started is shut down by ``close``; one that was running before is 
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import os
 import threading
 from collections.abc import Callable, Iterable, Iterator
@@ -80,19 +81,20 @@ class _RayFuture(cf.Future[Any]):
         ref.future().add_done_callback(self._copy)
 
     def _copy(self, done: cf.Future[Any]) -> None:
-        if self.cancelled():
-            return
         error = done.exception()
-        if error is not None:
-            self.set_exception(error)
-        else:
-            self.set_result(done.result())
+        with contextlib.suppress(cf.InvalidStateError):  # cancelled meanwhile: the cancellation stands
+            if error is not None:
+                self.set_exception(error)
+            else:
+                self.set_result(done.result())
 
     def cancel(self) -> bool:
-        if self.done():
+        # Cancelled here first: Ray resolves the task's own future with TaskCancelledError at once, on
+        # another thread, and that must not finish this one before it is marked cancelled.
+        if not super().cancel():
             return False
         self._ray.cancel(self._ref, force=True)
-        return super().cancel()
+        return True
 
 
 class RayExecutor:

@@ -237,7 +237,6 @@ class ViewerBridge:
             view.execution_id = execution_id
             if view_key is not None:
                 view.view_key = view_key
-            view.player = None
         self._redraw(view)
         return True
 
@@ -250,8 +249,6 @@ class ViewerBridge:
 
     def execution_changed(self, execution_id: int) -> None:
         for view in self._targets(execution_id=execution_id):
-            with view.lock:
-                view.player = None
             self._redraw(view)
 
     def _redraw(self, view: ClientView) -> None:
@@ -260,6 +257,7 @@ class ViewerBridge:
             with view.lock:
                 scene = view.client.scene
                 scene.reset()
+                view.player = None  # its handles are gone (a replay started since the caller's check, too)
                 self._clear_gui(view)
                 view.layer_handles = {}
                 view.drawn = False
@@ -415,7 +413,11 @@ class ViewerBridge:
                 elif action == "seek" and frame is not None:
                     player.playing = False
                     player.t = float(player.times_t[int(np.clip(frame, 0, len(player.times_t) - 1))])
-                self._show_frame(view, player)
+                try:
+                    self._show_frame(view, player)
+                except RuntimeError:  # viser: the client left meanwhile, and its scene's handles with it
+                    log.debug("viser client %s is gone", view.client.client_id, exc_info=True)
+                    continue
                 n += 1
         return n
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -60,7 +61,7 @@ class LiveServer:
     def start(self, timeout: float = 60.0) -> None:
         with self.log_path.open("ab") as log:
             self.process = subprocess.Popen(
-                [sys.executable, "-m", "uvicorn", "--factory", "server.app:create_app",
+                [sys.executable, "-m", "tests.e2e.serve", "--factory", "server.app:create_app",
                  "--host", "127.0.0.1", "--port", str(self.port)],
                 cwd=ROOT, env=self.env, stdout=log, stderr=subprocess.STDOUT,
             )
@@ -91,6 +92,15 @@ class LiveServer:
     def log(self) -> str:
         return self.log_path.read_text(errors="replace")
 
+    def thread_dump(self) -> str:
+        """Every server thread's stack (faulthandler, see ``tests.e2e.serve``), from the log."""
+        if self.process is None or self.process.poll() is not None:
+            return f"(the server is not running: exit code {None if self.process is None else self.process.returncode})"
+        before = len(self.log())
+        self.process.send_signal(signal.SIGUSR1)
+        time.sleep(1.0)
+        return self.log()[before:]
+
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
@@ -111,28 +121,55 @@ def browser() -> Iterator[Any]:
 
 PageFactory = Callable[..., Any]
 
+# Every message the page shows in #status, kept on window.knotlabSaid: the page clears its notes after
+# a few seconds, and a test that times out should still say what the page told the labeller.
+SAID_RECORDER = """
+window.knotlabSaid = [];
+document.addEventListener("DOMContentLoaded", () => {
+  const box = document.getElementById("status");
+  if (!box) return;
+  new MutationObserver(() => {
+    if (box.textContent) window.knotlabSaid.push(`${(performance.now() / 1000).toFixed(1)} s: ${box.textContent}`);
+  }).observe(box, { childList: true, characterData: true, subtree: true });
+});
+"""
+
 
 @pytest.fixture
 def new_page(browser: Any) -> Iterator[PageFactory]:
     """``new_page(labeler=None, viewport=...)``: a page in its own browser context (own storage),
-    with the labeler preselected in local storage. Console errors are collected on ``page.errors``."""
+    with the labeler preselected in local storage. Console errors are collected on ``page.errors``,
+    requests without an answer yet on ``page.in_flight`` (see ``pending_requests``)."""
     contexts: list[Any] = []
 
     def make(*, labeler: str | None = None, width: int = 1400, height: int = 900) -> Any:
         context = browser.new_context(viewport={"width": width, "height": height})
         if labeler:
             context.add_init_script(f"localStorage.setItem('knotlab.labeler', {labeler!r});")
+        context.add_init_script(SAID_RECORDER)
         contexts.append(context)
         page = context.new_page()
         page.errors = []
         page.on("pageerror", lambda error: page.errors.append(str(error)))
         page.on("console", lambda msg: page.errors.append(msg.text) if msg.type == "error" else None)
+        page.in_flight = {}  # request -> when it was sent: what a page that waits is waiting for
+        page.on("request", lambda request: page.in_flight.__setitem__(request, time.monotonic()))
+        page.on("requestfinished", lambda request: page.in_flight.pop(request, None))
+        page.on("requestfailed", lambda request: page.in_flight.pop(request, None))
         page.set_default_timeout(15000)
         return page
 
     yield make
     for context in contexts:
         context.close()
+
+
+def pending_requests(page: Any) -> list[str]:
+    """The page's requests that have no answer yet (event streams aside), oldest first, with their age."""
+    now = time.monotonic()
+    return [f"{request.method} {request.url} ({now - sent:.1f} s)"
+            for request, sent in sorted(page.in_flight.items(), key=lambda item: item[1])
+            if request.resource_type != "eventsource"]
 
 
 def screenshot(page: Any, name: str) -> Path:

@@ -17,7 +17,7 @@ from sqlalchemy import select
 
 from db.models import Execution, FailureState, Step
 from db.session import create_db_engine, create_session_factory
-from tests.e2e.conftest import TINY_SEGMENTS, LiveServer, PageFactory, screenshot
+from tests.e2e.conftest import TINY_SEGMENTS, LiveServer, PageFactory, pending_requests, screenshot
 
 # Real candidate simulations (about 5 s each on the shared 2-core machine): minutes in all, so the
 # module runs with the slow tests (CI: pytest -m slow).
@@ -51,14 +51,17 @@ def choose_by_keyboard(page: Any, segment: str) -> None:
     expect(item).to_have_attribute("aria-selected", "true")
 
 
-def wait_step(page: Any, index: int, server: LiveServer | None = None) -> None:
+def wait_step(page: Any, index: int, server: LiveServer) -> None:
     try:
         expect(page.locator("#step-counter")).to_have_attribute("data-step", str(index), timeout=90_000)
-    except AssertionError as error:  # say what the page said, where its keys went, what the server did
+    except AssertionError as error:  # what the page said and waits for, where its keys went, what the server did
         focused = page.evaluate("document.activeElement ? document.activeElement.outerHTML.slice(0, 120) : null")
-        log = "\n".join(server.log().splitlines()[-40:]) if server is not None else "-"
-        raise AssertionError(f"{error}\nstatus: {page.locator('#status').text_content()!r}\n"
-                             f"focused: {focused}\npage errors: {page.errors[-5:]}\nserver log:\n{log}") from None
+        said = page.evaluate("window.knotlabSaid ?? []")
+        log = "\n".join(server.log().splitlines()[-60:])
+        raise AssertionError(f"{error}\nstatus: {page.locator('#status').text_content()!r}\nsaid: {said}\n"
+                             f"focused: {focused}\npage errors: {page.errors[-5:]}\n"
+                             f"requests without an answer: {pending_requests(page)}\nserver log:\n{log}\n"
+                             f"server threads:\n{server.thread_dump()}") from None
 
 
 def steps_in_db(server: LiveServer, execution_id: int) -> list[Step]:
@@ -85,7 +88,7 @@ def test_label_an_execution_to_the_knot_with_the_keyboard(labeling_server: LiveS
     page = new_page(labeler="alice")
     execution_id = start_execution(page, labeling_server)
     for index, segment in enumerate(TINY_SEGMENTS[:3]):
-        wait_step(page, index)
+        wait_step(page, index, labeling_server)
         choose_by_keyboard(page, segment)
         expect(page.locator(f'body[data-replay="{segment}"]')).to_have_count(1)  # its replay is loaded
         expect(page.locator("#frame-label")).to_contain_text("/")
@@ -145,10 +148,10 @@ def test_undo_and_failure(labeling_server: LiveServer, new_page: PageFactory) ->
     execution_id = start_execution(page, labeling_server)
     choose_by_keyboard(page, TINY_SEGMENTS[0])
     page.keyboard.press("Enter")
-    wait_step(page, 1)
+    wait_step(page, 1, labeling_server)
     assert steps_in_db(labeling_server, execution_id)[0].action == TINY_SEGMENTS[0]
     page.keyboard.press("u")
-    wait_step(page, 0)
+    wait_step(page, 0, labeling_server)
     steps = steps_in_db(labeling_server, execution_id)
     assert len(steps) == 1 and steps[0].action is None
     # The failure mark's answer is held back: its stream event arrives first, and the page must
@@ -174,7 +177,7 @@ def test_undo_and_failure(labeling_server: LiveServer, new_page: PageFactory) ->
     # A deep link reopens the execution at its step, in a fresh page.
     again = new_page(labeler="bob")
     again.goto(f"{labeling_server.url}/label?execution={execution_id}&step=0")
-    wait_step(again, 0)
+    wait_step(again, 0, labeling_server)
     expect(again.locator("#execution-id")).to_have_text(str(execution_id))
 
 
@@ -185,7 +188,7 @@ def test_two_labelers_at_once(labeling_server: LiveServer, new_page: PageFactory
     for page in (alice, bob):
         choose_by_keyboard(page, TINY_SEGMENTS[0])
     alice.keyboard.press("Enter")
-    wait_step(alice, 1)
+    wait_step(alice, 1, labeling_server)
     expect(bob.locator("#step-counter")).to_have_attribute("data-step", "0")  # bob's view did not move
     expect(bob.locator(f'#candidates li[data-segment="{TINY_SEGMENTS[0]}"]')).to_have_attribute("aria-selected", "true")
     bob.keyboard.press("Enter")

@@ -56,7 +56,7 @@ def test_bob_labels_the_start_alice_labelled_and_the_dashboard_shows_their_agree
     alices = start_execution(alice, labeling_server)
     choose_by_keyboard(alice, TINY_SEGMENTS[0])
     alice.keyboard.press("Enter")
-    wait_step(alice, 1)
+    wait_step(alice, 1, labeling_server)
 
     bob = new_page(labeler="bob")
     started = start_with_order(bob, labeling_server, "agreement")
@@ -67,7 +67,7 @@ def test_bob_labels_the_start_alice_labelled_and_the_dashboard_shows_their_agree
     assert a.start_digest == b.start_digest and np.array_equal(a.initial_state, b.initial_state)
     choose_by_keyboard(bob, TINY_SEGMENTS[0])
     bob.keyboard.press("Enter")
-    wait_step(bob, 1)
+    wait_step(bob, 1, labeling_server)
     screenshot(bob, "label-agreement")
 
     bob.goto(f"{labeling_server.url}/dashboard")

@@ -99,6 +99,14 @@ def test_viewer_bind_proxy_and_play(make_client: ClientFactory, tiny_library: Pa
         assert np.allclose(view.player.handles["grippers"][0]["frame"].position, [0.2, 0, 0], atol=1e-6)
         seek = client.post("/api/viewer/control", json={"action": "seek", "frame": 0, "view_key": "tab1"})
         assert seek.json() == {"n_clients": 1} and view.player.t == 0.0 and not view.player.playing
+        # A redraw (the execution changed) that comes after a replay started takes the replay with it,
+        # so a control then finds no player rather than the replay's removed handles (was a 500).
+        bridge._redraw(view)
+        assert view.player is None
+        paused = client.post("/api/viewer/control", json={"action": "pause", "view_key": "tab1"})
+        assert paused.status_code == 200 and paused.json() == {"n_clients": 0}
+        client.post("/api/viewer/play", json={"execution_id": eid, "step": 0, "segment": SEGMENTS[0],
+                                              "view_key": "tab1"})
         assert client.post("/api/viewer/play", json={"execution_id": eid, "step": 0, "segment": SEGMENTS[1],
                                                      "view_key": "tab1"}).status_code == 409  # not simulated
         assert client.post("/api/viewer/bind", json={"client_id": 999, "execution_id": eid}).status_code == 404
