@@ -21,7 +21,6 @@ this executor started is shut down by ``close``; one that was running before is 
 from __future__ import annotations
 
 import concurrent.futures as cf
-import contextlib
 import os
 import threading
 from collections.abc import Callable, Iterable, Iterator
@@ -78,21 +77,26 @@ class _RayFuture(cf.Future[Any]):
     def __init__(self, ray: Any, ref: Any) -> None:
         super().__init__()
         self._ray, self._ref = ray, ref
+        # Ray resolves the task's own future (with TaskCancelledError on a cancel) on another thread:
+        # copying that and cancelling this one must not interleave (a CANCELLED future still accepts a
+        # result in concurrent.futures, and would then no longer say it was cancelled).
+        self._copy_lock = threading.RLock()  # (a done callback may cancel its own future)
         ref.future().add_done_callback(self._copy)
 
     def _copy(self, done: cf.Future[Any]) -> None:
-        error = done.exception()
-        with contextlib.suppress(cf.InvalidStateError):  # cancelled meanwhile: the cancellation stands
+        with self._copy_lock:
+            if self.cancelled():
+                return
+            error = done.exception()
             if error is not None:
                 self.set_exception(error)
             else:
                 self.set_result(done.result())
 
     def cancel(self) -> bool:
-        # Cancelled here first: Ray resolves the task's own future with TaskCancelledError at once, on
-        # another thread, and that must not finish this one before it is marked cancelled.
-        if not super().cancel():
-            return False
+        with self._copy_lock:
+            if not super().cancel():  # finished (or copied) already
+                return False
         self._ray.cancel(self._ref, force=True)
         return True
 
