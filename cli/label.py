@@ -2,9 +2,10 @@
 export layout, default ``runs/<task>/labels.h5``), saved every minute; ``--resume`` continues an
 interrupted or shorter run of the same starts and labeler.
 
-Two labelers: the judging expert (default; ``core.learning.expert``: the best of the 10 cheapest
-candidates, judged by rollouts, in DAgger-style rounds) and the older search oracle
-(``--labeler oracle``; ``core.learning.oracle``, its options the task's
+Three labelers: the judging expert (default; ``core.learning.expert``: the best of the 10 cheapest
+candidates, judged by rollouts, in DAgger-style rounds), the search teacher (``--labeler search
+--model M``; ``core.learning.search_teacher``: the path lookahead takes to the knot) and the older
+search oracle (``--labeler oracle``; ``core.learning.oracle``, its options the task's
 ``TASK_ORACLE_DEFAULTS`` unless given). The app's ``auto_label`` job draws the same starts from the
 same seed (``server.jobs.auto_label_job``).
 """
@@ -49,9 +50,16 @@ def run_label(args: argparse.Namespace) -> int:
         expert = _expert_params(args)
         made_by.update(labeler="expert", expert_n_candidates=expert.n_candidates, expert_n_rollouts=expert.n_rollouts,
                        expert_rounds=args.rounds)
+    elif args.labeler == "search":
+        params = _search_params(args, library)
+        made_by.update(labeler="search", search_width=params.width, search_depth=params.depth,
+                       search_model_sha1=hashlib.sha1(params.model.encode()).hexdigest())
     else:
         if args.rounds is not None or args.rollouts is not None:
             raise CliError("--rounds, --rollouts: options of --labeler expert")
+        given = [f"--{o}" for o in SEARCH_ONLY if getattr(args, o) is not None]
+        if given:
+            raise CliError(f"{', '.join(given)}: options of --labeler search (the oracle's Q-model is --guide)")
         _oracle_defaults(args, task.name)
         try:
             params = OracleParams(n_candidates=args.n_candidates or 8, max_simulations=args.max_simulations,
@@ -97,7 +105,7 @@ def run_label(args: argparse.Namespace) -> int:
             last_write = time.perf_counter()
 
     def next_round(index: int, ids: range, guided: bool) -> None:
-        if args.labeler == "expert":
+        if args.labeler == "expert":  # (the search teacher labels in one round)
             how = ("rollouts by, and starts where goes wrong, a bias_cost model of the earlier rounds" if guided
                    else "nearest-neighbour rollouts")
         else:
@@ -140,15 +148,35 @@ def run_label(args: argparse.Namespace) -> int:
 
 
 ORACLE_ONLY = ("max_simulations", "broaden", "guide", "bootstrap")
+EXPERT_ONLY = ("rollouts", "rounds", "n_candidates")
+SEARCH_ONLY = ("model", "width", "depth")
+
+
+def _search_params(args: argparse.Namespace, library: str) -> Any:
+    """The search teacher's parameters (its lookahead's model, width and depth)."""
+    from core.learning.search_teacher import SearchTeacherParams
+
+    given = [f"--{o.replace('_', '-')}" for o in (*ORACLE_ONLY, *EXPERT_ONLY) if getattr(args, o) is not None]
+    if given:
+        raise CliError(f"{', '.join(given)}: not options of --labeler search (it has --model, --width, --depth)")
+    if not args.model:
+        raise CliError("--labeler search needs --model: the Q-model of its lookahead (knotlab train "
+                       "--features bias_cost_landmarks --C 100 --D 100 makes Table I's)")
+    try:
+        return SearchTeacherParams(model=read_guide(args.model, library, option="--model"),
+                                   width=3 if args.width is None else args.width,
+                                   depth=3 if args.depth is None else args.depth)
+    except ValueError as error:
+        raise CliError(f"search teacher options (--width, --depth): {error}") from None
 
 
 def _expert_params(args: argparse.Namespace) -> Any:
     """The judging expert's parameters from the options (the oracle's own are refused, by name)."""
     from core.learning.expert import ROUND_SIZE, ExpertParams
 
-    given = [f"--{o.replace('_', '-')}" for o in ORACLE_ONLY if getattr(args, o) is not None]
+    given = [f"--{o.replace('_', '-')}" for o in (*ORACLE_ONLY, *SEARCH_ONLY) if getattr(args, o) is not None]
     if given:
-        raise CliError(f"{', '.join(given)}: options of --labeler oracle (the expert has --rollouts, --rounds)")
+        raise CliError(f"{', '.join(given)}: not options of the expert (it has --n-candidates, --rollouts, --rounds)")
     if args.rounds is None:
         args.rounds = ROUND_SIZE
     if args.rounds < 0:
@@ -174,8 +202,8 @@ def _oracle_defaults(args: argparse.Namespace, task: str) -> None:
         args.bootstrap = 0 if args.guide else default.bootstrap
 
 
-def read_guide(path: str | None, library: str) -> str:
-    """The text of a ``--guide`` Q-model, checked to be one trained on ``library``."""
+def read_guide(path: str | None, library: str, *, option: str = "--guide") -> str:
+    """The text of a Q-model file (``option``'s), checked to be one trained on ``library``."""
     if not path:
         return ""
     from core.demos.library import read_library
@@ -185,9 +213,9 @@ def read_guide(path: str | None, library: str) -> str:
         text = Path(path).read_text()
         spec = QModel.from_json(text).provenance.get("features")
     except (OSError, ValueError, KeyError) as error:
-        raise CliError(f"--guide {path}: not a readable Q-model ({error})") from None
+        raise CliError(f"{option} {path}: not a readable Q-model ({error})") from None
     if not isinstance(spec, dict) or spec.get("library_names") != list(read_library(library).names):
-        raise CliError(f"--guide {path}: not trained on the library {library} (knotlab train makes one)")
+        raise CliError(f"{option} {path}: not trained on the library {library} (knotlab train makes one)")
     return text
 
 
@@ -226,12 +254,14 @@ def _resumable(path: Path, task: str, n: int, made_by: dict[str, int | str]) -> 
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("label", help="label executions automatically (judging expert or search oracle)")
+    p = subparsers.add_parser("label", help="label executions automatically (judging expert, search teacher or "
+                                            "search oracle)")
     common.add_options(p)
     p.add_argument("--auto", action="store_true", help="label with the simulator (required)")
-    p.add_argument("--labeler", choices=["expert", "oracle"], default="expert",
-                   help="expert: the best of the cheapest candidates, judged by rollouts (default); oracle: the "
-                        "first candidate of a depth-first search that leads to the knot")
+    p.add_argument("--labeler", choices=["expert", "search", "oracle"], default="expert",
+                   help="expert: the best of the cheapest candidates, judged by rollouts (default); search: the "
+                        "path lookahead with --model takes to the knot; oracle: the first candidate of a "
+                        "depth-first search that leads to the knot")
     p.add_argument("--n", type=int, required=True, help="executions to label")
     p.add_argument("--seed", type=int, help="seed of the perturbed starts (default 3000)")
     p.add_argument("--out", help="labels HDF5 (default runs/<task>/labels.h5)")
@@ -243,6 +273,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--rounds", type=int, metavar="K",
                    help="expert: DAgger-style rounds of K executions, each after the first judged by and starting "
                         "where a model of the earlier rounds goes wrong (default 30; 0: one round)")
+    p.add_argument("--model", help="search: the Q-model (knotlab train) of the teacher's lookahead")
+    p.add_argument("--width", type=int, help="search: the lookahead's beam width (default 3)")
+    p.add_argument("--depth", type=int, help="search: the lookahead's depth (default 3)")
     p.add_argument("--max-simulations", type=int, help="simulations per execution's search (default: the task's; "
                    "overhand 30, figure_eight 20)")
     p.add_argument("--broaden", metavar="W1,W2",

@@ -187,7 +187,7 @@ def test_label_with_the_expert_by_default(
     label = ["label", "--auto", "--task", "overhand", "--library", str(tiny_library_path), "--workers", "1",
              "--n-candidates", "1", "--rollouts", "0", "--rounds", "0", "--out", str(out), "--n", "1"]
     assert main([*label, "--max-simulations", "3"]) == 2
-    assert "--max-simulations: options of --labeler oracle" in capsys.readouterr().err
+    assert "--max-simulations: not options of the expert" in capsys.readouterr().err
     assert main(label) == 0
     assert "round 0: executions 0-0, nearest-neighbour rollouts" in capsys.readouterr().out
     attrs = read_label_attrs(out)
@@ -196,3 +196,35 @@ def test_label_with_the_expert_by_default(
     assert "all 1 executions are labelled already" in capsys.readouterr().out
     assert main([*label, "--resume", "--rollouts", "2"]) == 2
     assert "expert_n_rollouts 0 (asked: 2)" in capsys.readouterr().err
+
+
+def test_label_with_the_search_teacher(tiny_library_path: Path, tmp_path: Path,
+                                       capsys: pytest.CaptureFixture[str]) -> None:
+    from core.demos.library import read_library
+    from core.learning.labels import read_label_attrs, read_labels
+    from core.learning.training import TrainConfig, train_model
+    from tests.core.benchmark.test_policies import demo_labels
+
+    library = read_library(tiny_library_path)
+    model = tmp_path / "model.json"
+    model.write_text(train_model(library, demo_labels(library), TrainConfig("bias_cost"), task="overhand").to_json())
+    out = tmp_path / "labels.h5"
+    base = ["label", "--auto", "--task", "overhand", "--library", str(tiny_library_path), "--workers", "1",
+            "--out", str(out), "--n", "1"]
+    search = [*base, "--labeler", "search", "--model", str(model), "--width", "1", "--depth", "1"]
+    assert main([*base, "--labeler", "search"]) == 2
+    assert "--labeler search needs --model" in capsys.readouterr().err
+    assert main([*search, "--rollouts", "2"]) == 2
+    assert "--rollouts: not options of --labeler search" in capsys.readouterr().err
+    assert main([*base, "--width", "2"]) == 2
+    assert "--width: not options of the expert" in capsys.readouterr().err
+    assert main([*base, "--labeler", "oracle", "--model", str(model)]) == 2
+    assert "--model: options of --labeler search" in capsys.readouterr().err
+    assert main([*base, "--labeler", "search", "--model", str(tmp_path / "none.json")]) == 2
+    assert "--model" in capsys.readouterr().err and not out.exists()
+    assert main(search) == 0
+    attrs = read_label_attrs(out)
+    assert attrs["labeler"] == "search" and (attrs["search_width"], attrs["search_depth"]) == (1, 1)
+    assert all(s.labeler == "search teacher" for r in read_labels(out).runs for s in r.steps)
+    assert main([*search[:-4], "--width", "2", "--depth", "1", "--resume"]) == 2  # another search: not mixed in
+    assert "search_width 1 (asked: 2)" in capsys.readouterr().err

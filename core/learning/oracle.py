@@ -52,8 +52,9 @@ from core.sim.state import RopeState
 
 if TYPE_CHECKING:
     from core.learning.expert import Expert, ExpertParams
+    from core.learning.search_teacher import SearchTeacher, SearchTeacherParams
 
-LabelerParams = Union["OracleParams", "ExpertParams"]
+LabelerParams = Union["OracleParams", "ExpertParams", "SearchTeacherParams"]
 
 LABEL_SEED = 3000  # training starts: distinct from the eval (1000) and holdout (2000) seeds
 
@@ -242,7 +243,7 @@ def _starts(library: DemoLibrary, config: EpisodeConfig) -> list[RopeState]:
             for s in library if s.kind == "demo" and s.step == 0]
 
 
-def start_state(oracle: Oracle | Expert, starts: list[RopeState], draw_seed: int) -> RopeState:
+def start_state(oracle: Oracle | Expert | SearchTeacher, starts: list[RopeState], draw_seed: int) -> RopeState:
     """The perturbed start of draw ``draw_seed``: same recipe as ``core.benchmark.tasks.build_state_set``."""
     from core.benchmark.tasks import perturb
 
@@ -253,16 +254,19 @@ def start_state(oracle: Oracle | Expert, starts: list[RopeState], draw_seed: int
 
 
 class Labeller:
-    """A worker's labeler (the oracle or the judging expert) and the library's start states, built once
-    (the ``core.parallel.executor.WorkerSetup`` of ``label_job``)."""
+    """A worker's labeler (the oracle, the judging expert or the search teacher) and the library's start
+    states, built once (the ``core.parallel.executor.WorkerSetup`` of ``label_job``)."""
 
     def __init__(self, library_path: str, config: EpisodeConfig, params: LabelerParams, dagger: bool) -> None:
         from core.learning.expert import Expert, ExpertParams
+        from core.learning.search_teacher import SearchTeacher, SearchTeacherParams
 
         library = read_library(library_path)
-        self.labeler: Oracle | Expert
+        self.labeler: Oracle | Expert | SearchTeacher
         if isinstance(params, ExpertParams):
             self.labeler = Expert(library, config=config, params=params, parallel_registration=False)
+        elif isinstance(params, SearchTeacherParams):
+            self.labeler = SearchTeacher(library, config=config, params=params, parallel_registration=False)
         else:
             self.labeler = Oracle(library, config=config, params=params, parallel_registration=False)
         self.starts = _starts(library, config)
@@ -298,7 +302,8 @@ def label_many(library_path: str, config: EpisodeConfig, *, n: int, seed: int = 
     on ``executor`` (default: a local pool of ``n_workers`` spawned processes, this process if 1);
     results in execution order. ``params``: the oracle's, or the judging expert's
     (``core.learning.expert.ExpertParams``; with ``dagger`` each execution starts where the expert's
-    rollout model goes wrong, see ``Expert.policy_start``)."""
+    rollout model goes wrong, see ``Expert.policy_start``), or the search teacher's
+    (``core.learning.search_teacher.SearchTeacherParams``)."""
     from core.benchmark.tasks import draw_seeds
 
     params = params or OracleParams()

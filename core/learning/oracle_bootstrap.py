@@ -17,13 +17,17 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import replace
+from typing import TYPE_CHECKING
 
 from core.benchmark.evaluate import EpisodeConfig
 from core.demos.library import read_library
 from core.learning.labels import LabelSet
-from core.learning.oracle import LabelerParams, OracleResult, label_many
+from core.learning.oracle import LabelerParams, OracleParams, OracleResult, label_many
 from core.learning.training import TrainConfig, train_model
 from core.parallel.executor import Executor
+
+if TYPE_CHECKING:
+    from core.learning.expert import ExpertParams
 
 GUIDE_TRAINING = TrainConfig(feature_set="bias_cost", C=100.0, D=1.0)
 
@@ -53,7 +57,7 @@ def train_guide(library_path: str, labels: LabelSet, *, task: str) -> str:
 
 
 def label_bootstrapped(library_path: str, config: EpisodeConfig, *, n: int, every: int, seed: int,
-                       params: LabelerParams, kept: LabelSet, n_workers: int = 1,
+                       params: OracleParams | ExpertParams, kept: LabelSet, n_workers: int = 1,
                        executor: Executor | None = None,
                        on_round: Callable[[int, range, bool], None] | None = None,
                        on_result: Callable[[OracleResult], None] | None = None) -> list[OracleResult]:
