@@ -1,7 +1,7 @@
 """The ``auto_label`` job: executions labelled automatically, by the judging expert
-(``core.learning.expert``, the default, in the rounds of ``knotlab label --auto``) or the search oracle
-(``core.learning.oracle``), stored as oracle labels, one transaction per execution (a cancelled or
-interrupted job keeps what it labelled).
+(``core.learning.expert``, the default, in the rounds of ``knotlab label --auto``), the search teacher
+(``core.learning.search_teacher``) or the search oracle (``core.learning.oracle``), stored as oracle
+labels, one transaction per execution (a cancelled or interrupted job keeps what it labelled).
 
 Its perturbed starts are those of ``knotlab label --auto`` with the same seed: execution i starts
 from the draw ``core.benchmark.tasks.draw_seeds(seed, n)[i]`` through ``core.learning.oracle.start_state``
@@ -41,8 +41,9 @@ from server.labeling.libraries import LoadedLibrary
 
 if TYPE_CHECKING:
     from core.benchmark.evaluate import EpisodeConfig
-    from core.learning.expert import ExpertParams
-    from core.learning.oracle import OracleParams, OracleResult
+    from core.learning.expert import Expert, ExpertParams
+    from core.learning.oracle import Oracle, OracleParams, OracleResult
+    from core.learning.search_teacher import SearchTeacher, SearchTeacherParams
 
 log = logging.getLogger(__name__)
 
@@ -69,21 +70,26 @@ class _Labelled:
 
 
 class _AutoLabeller:
-    """A worker's oracle or expert and its start states, built once per worker (the
+    """A worker's oracle, expert or search teacher and its start states, built once per worker (the
     ``core.parallel.executor.WorkerSetup`` of ``_label_one``)."""
 
-    def __init__(self, library_path: str, config: EpisodeConfig, oracle_params: OracleParams | ExpertParams,
-                 start_segment: str | None, dagger: bool, parallel_registration: bool) -> None:
+    def __init__(self, library_path: str, config: EpisodeConfig,
+                 oracle_params: OracleParams | ExpertParams | SearchTeacherParams, start_segment: str | None,
+                 dagger: bool, parallel_registration: bool) -> None:
         from core.demos.library import read_library
         from core.learning.expert import Expert, ExpertParams
         from core.learning.oracle import Oracle
+        from core.learning.search_teacher import SearchTeacher, SearchTeacherParams
         from core.sim.state import RopeState
 
         library = read_library(library_path)
-        self.oracle: Oracle | Expert
+        self.oracle: Oracle | Expert | SearchTeacher
         if isinstance(oracle_params, ExpertParams):
             self.oracle = Expert(library, config=config, params=oracle_params,
                                  parallel_registration=parallel_registration)
+        elif isinstance(oracle_params, SearchTeacherParams):
+            self.oracle = SearchTeacher(library, config=config, params=oracle_params,
+                                        parallel_registration=parallel_registration)
         else:
             self.oracle = Oracle(library, config=config, params=oracle_params,
                                  parallel_registration=parallel_registration)
@@ -231,8 +237,9 @@ def auto_label(params: dict[str, Any], progress: ProgressReporter) -> dict[str, 
     with progress.session_factory() as session:
         lib = job_library(session, p.task)
         labeler_id = _oracle_labeler(session).id
-        oracle_params = (p.expert_params() if p.labeler == "expert" else
-                         p.oracle_params(_guide_qmodel_json(session, p.guide_model_id, task=p.task, library=lib)))
+        model = _guide_qmodel_json(session, p.guide_model_id, task=p.task, library=lib)
+        oracle_params = {"expert": p.expert_params, "search": lambda: p.search_params(model),
+                         "oracle": lambda: p.oracle_params(model)}[p.labeler]()
     if p.start_segment is not None and p.start_segment not in lib.library.names:
         raise JobError(f"the library {lib.name} has no segment {p.start_segment!r}")
     seeds: list[int | None] = [*start_seeds(p.seed, p.n)] if p.start == "perturbed" else [None] * p.n

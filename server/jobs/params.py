@@ -110,9 +110,10 @@ class AutoLabelParams(BaseModel):
         description="Start from this library segment's start state (perturbed or as is) rather than the "
         "step-0 demonstrations' ones.",
     )
-    labeler: Literal["expert", "oracle"] = Field(
+    labeler: Literal["expert", "search", "oracle"] = Field(
         "expert", description="expert: the best of the cheapest candidates, judged by rollouts, in rounds (as "
-        "`knotlab label --auto`); oracle: the older depth-first search.")
+        "`knotlab label --auto`); search: the path lookahead with the Q-model guide_model_id takes to the knot "
+        "(`--labeler search`); oracle: the older depth-first search.")
     n_candidates: int | None = Field(None, ge=1, le=100, description="Candidates simulated per state (expert 10, "
                                      "oracle 8).")
     rollouts: int | None = Field(None, ge=0, le=20, description="Expert: intermediate candidates judged by a "
@@ -128,8 +129,11 @@ class AutoLabelParams(BaseModel):
         description="Narrower search passes first, e.g. 2,4 candidates per state (iterative broadening; helps the "
         "figure-eight); empty: one pass (default: the task's, as `knotlab label --auto`; figure_eight 2,4).")
     guide_model_id: int | None = Field(
-        None, ge=1, description="Order each state's candidates by the Q-values of this trained model (of the "
-        "task and library being labelled, e.g. trained on earlier labels); default: registration cost.")
+        None, ge=1, description="Oracle: order each state's candidates by the Q-values of this trained model (of "
+        "the task and library being labelled, e.g. trained on earlier labels; default: registration cost). "
+        "Search (required): the Q-model of the teacher's lookahead (e.g. bias_cost_landmarks, C 100, D 100).")
+    width: int | None = Field(None, ge=1, le=10, description="Search: the lookahead's beam width (default 3).")
+    depth: int | None = Field(None, ge=1, le=10, description="Search: the lookahead's depth (default 3).")
     workers: int | None = Field(None, ge=1, le=64, description="Labelling processes (default: all cores).")
 
     def oracle_params(self, guide: str = "") -> Any:
@@ -139,6 +143,12 @@ class AutoLabelParams(BaseModel):
         assert self.max_simulations is not None and self.broaden is not None  # filled in by validation
         return OracleParams(n_candidates=self.n_candidates or 8, max_simulations=self.max_simulations,
                             broaden=OracleParams.parse_broaden(self.broaden), guide=guide)
+
+    def search_params(self, model: str) -> Any:
+        """The ``core.learning.search_teacher.SearchTeacherParams`` of this job (``model``: a QModel's JSON)."""
+        from core.learning.search_teacher import SearchTeacherParams
+
+        return SearchTeacherParams(model=model, width=self.width or 3, depth=self.depth or 3)
 
     def expert_params(self) -> Any:
         """The ``core.learning.expert.ExpertParams`` of this job (the defaults of ``knotlab label --auto``)."""
@@ -166,6 +176,19 @@ class AutoLabelParams(BaseModel):
         from core.learning.expert import ROUND_SIZE
         from core.learning.oracle import TASK_ORACLE_DEFAULTS
 
+        search_only = ("width", "depth")
+        if self.labeler == "search":
+            given = [name for name in ("n_candidates", "rollouts", "rounds", "max_simulations", "broaden")
+                     if getattr(self, name) is not None]
+            if given:
+                raise ValueError(f"{', '.join(given)}: not options of the search labeler (it has guide_model_id, "
+                                 "width, depth)")
+            if self.guide_model_id is None:
+                raise ValueError("the search labeler needs guide_model_id: the Q-model of its lookahead")
+            return self
+        given = [name for name in search_only if getattr(self, name) is not None]
+        if given:
+            raise ValueError(f"{', '.join(given)}: options of the search labeler (labeler='search')")
         if self.labeler == "expert":
             given = [name for name in ("max_simulations", "broaden", "guide_model_id")
                      if getattr(self, name) is not None]

@@ -69,6 +69,10 @@ def test_kinds_are_listed_and_bad_params_are_refused(make_client: ClientFactory)
         ("auto_label", {"task": "overhand", "n": 1, "broaden": "two"}, "broaden"),
         ("auto_label", {"task": "overhand", "n": 1, "broaden": "2"}, "options of the oracle labeler"),
         ("auto_label", {"task": "overhand", "n": 1, "labeler": "oracle", "rounds": 3}, "options of the expert"),
+        ("auto_label", {"task": "overhand", "n": 1, "labeler": "search"}, "needs guide_model_id"),
+        ("auto_label", {"task": "overhand", "n": 1, "labeler": "search", "guide_model_id": 1, "rollouts": 2},
+         "rollouts: not options of the search labeler"),
+        ("auto_label", {"task": "overhand", "n": 1, "width": 2}, "width: options of the search labeler"),
     ]
     for kind, params, message in cases:
         body = {"kind": kind, "params": params}
@@ -223,6 +227,14 @@ def test_auto_label_then_train_then_evaluate(make_client: ClientFactory, tiny_li
     done = wait_for_job(client, guided["id"], FINISHED, timeout=300)
     assert done["status"] == "succeeded" and done["result"]["complete"] == 1, (done["message"], done["error"])
     assert done["result"]["guide_model_id"] == model.id
+    # The search teacher with that model as its lookahead's value labels lookahead's path from it.
+    search = _submit(client, "auto_label", task="overhand", n=1, start="library", start_segment=SEGMENTS[1],
+                     labeler="search", guide_model_id=model.id, width=1, depth=1, workers=1)
+    done = wait_for_job(client, search["id"], FINISHED, timeout=300)
+    assert done["status"] == "succeeded" and done["result"]["complete"] == 1, (done["message"], done["error"])
+    with factory() as session:
+        execution = session.get_one(Execution, done["result"]["execution_ids"][0])
+        assert [s.action for s in execution.steps if s.action is not None] == [SEGMENTS[1], SEGMENTS[2]]
     print(f"auto_label {label_seconds:.0f} s, train {train_seconds:.0f} s, evaluate {evaluate_seconds:.0f} s")
 
 
