@@ -22,8 +22,9 @@ TABLE2=${TABLE2:-1}
 TUNE=${TUNE:-1}  # 0: the paper's C and D (the report says so)
 # Labeler options are recorded in the labels file, and --resume checks them: each task resumes with
 # the labeler that made its committed file (its `labeler` attribute; the oracle's files predate it),
-# a task without one labels afresh with knotlab label's default, the judging expert. LABEL_ARGS
-# overrides both.
+# a task without one labels afresh with knotlab label's default, the judging expert. The search
+# teacher's files resume with the lookahead model committed beside them (<task>/search_teacher_model.json).
+# LABEL_ARGS overrides all of these.
 executions_in() {  # labelled executions in a labels file (those that reached the knot and those that did not)
     .venv/bin/python -c 'import sys; from cli.common import labelled_executions; from core.learning.labels import read_labels
 print(labelled_executions(read_labels(sys.argv[1])))' "$1"
@@ -43,7 +44,10 @@ for task in $TASKS; do
     if [ ! -f "runs/$task/labels.h5" ] && [ -f "docs/results/$task/labels.h5" ]; then
         cp "docs/results/$task/labels.h5" "runs/$task/labels.h5"
     fi
-    label_args=${LABEL_ARGS:-"--labeler $(labeler_of "runs/$task/labels.h5")"}
+    labeler=$(labeler_of "runs/$task/labels.h5")
+    label_args="--labeler $labeler"
+    [ "$labeler" != search ] || label_args+=" --model docs/results/$task/search_teacher_model.json"
+    label_args=${LABEL_ARGS:-$label_args}
     n_labels=${N_LABELS:-130}
     [ -n "$N_LABELS" ] || [ ! -f "docs/results/$task/labels.h5" ] || n_labels=$(executions_in "docs/results/$task/labels.h5")
     # shellcheck disable=SC2086

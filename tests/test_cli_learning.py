@@ -228,3 +228,18 @@ def test_label_with_the_search_teacher(tiny_library_path: Path, tmp_path: Path,
     assert all(s.labeler == "search teacher" for r in read_labels(out).runs for s in r.steps)
     assert main([*search[:-4], "--width", "2", "--depth", "1", "--resume"]) == 2  # another search: not mixed in
     assert "search_width 1 (asked: 2)" in capsys.readouterr().err
+
+
+def test_committed_overhand_labels_are_what_the_search_teacher_makes(capsys: pytest.CaptureFixture[str]) -> None:
+    """`knotlab label --auto --labeler search` with the committed teacher model (trained on the expert's
+    labels, sha256 f3e360b909..., now `labels_expert_round2.h5`) made the committed overhand labels:
+    resuming them to their 130 executions has nothing left to do, and another model is refused."""
+    results = Path(__file__).resolve().parents[1] / "docs/results/overhand"
+    model = results / "search_teacher_model.json"
+    assert json.loads(model.read_text())["provenance"]["labels_sha256"].startswith("f3e360b909")
+    search = ["label", "--auto", "--labeler", "search", "--task", "overhand", "--n", "130", "--resume",
+              "--out", str(results / "labels.h5")]
+    assert main([*search, "--model", str(model)]) == 0
+    assert "all 130 executions are labelled already" in capsys.readouterr().out
+    assert main([*search, "--model", str(model), "--depth", "2"]) == 2
+    assert "search_depth 3 (asked: 2)" in capsys.readouterr().err
