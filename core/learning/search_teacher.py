@@ -31,6 +31,8 @@ from core.learning.oracle import OracleResult
 from core.learning.qmodel import QModel
 from core.sim.state import RopeState
 
+LABELER = "search teacher"  # the labeler attribute of its steps and failure states
+
 
 @dataclass(frozen=True)
 class SearchTeacherParams:
@@ -84,10 +86,6 @@ class SearchTeacher:
             state, cloud = out.next_state, out.next_cloud_n3
         return None
 
-    def labelled_steps(self, path: list[PathStep], *, labeler: str) -> list[LabelledStep]:
-        return [LabelledStep(s.state.to_array(), s.cloud_n3, self.library.names[s.action],
-                             s.outcome.reached(self.config.goal), labeler=labeler) for s in path]
-
     def label(self, start: RopeState, *, execution_id: int = 0, seed: int | None = None,
               remaining: int | None = None) -> OracleResult:
         """Label an execution from ``start`` with ``remaining`` actions (default: the task's budget)."""
@@ -95,9 +93,10 @@ class SearchTeacher:
         sims0 = self.cache.n_simulated
         cloud = observe(start, self.config.mdp)
         found = self.path(start, cloud, remaining=self.config.max_actions if remaining is None else remaining)
-        steps = self.labelled_steps(found, labeler="search teacher") if found else []
+        steps = [LabelledStep(s.state.to_array(), s.cloud_n3, self.library.names[s.action],
+                              s.outcome.reached(self.config.goal), labeler=LABELER) for s in found or ()]
         failures = () if found else (FailureRecord(start.to_array(), cloud, self.config.task, execution_id, 0,
-                                                   labeler="search teacher"),)
+                                                   labeler=LABELER),)
         run = LabelledRun(execution_id, self.config.task, seed, tuple(steps), failures, "oracle",
                           "complete" if found else "failed")
         return OracleResult(run, found is not None, self.cache.n_simulated - sims0, time.perf_counter() - t0, seed)

@@ -1,0 +1,61 @@
+"""The analysis scripts under scripts/: paired comparison of two evaluations, label cost ranks."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+from types import ModuleType
+
+import pytest
+
+from core.benchmark.evaluate import EpisodeResult, EvaluationResult, write_result
+from core.demos.library import DemoLibrary
+from core.learning.features import FeatureExtractor
+from core.learning.labels import write_labels
+from tests.core.benchmark.test_policies import demo_labels
+from tests.core.tiny_library import tiny_library  # noqa: F401
+
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+
+
+def _script(name: str) -> ModuleType:
+    spec = importlib.util.spec_from_file_location(name, SCRIPTS / f"{name}.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _evaluation(path: Path, wins: list[bool], states: str = "eval") -> str:
+    episodes = tuple(EpisodeResult(index=i, actions=("demo0-seg00",), success=ok, failure=None if ok else "step_limit",
+                                   final_knot="overhand" if ok else "unknot", wall_seconds=1.0)
+                     for i, ok in enumerate(wins))
+    write_result(EvaluationResult(policy="nn", task="overhand", states=states, episodes=episodes, wall_seconds=1.0),
+                 path)
+    return str(path)
+
+
+def test_compare_episodes_pairs_states_and_refuses_other_sets(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    compare = _script("compare_episodes")
+    a = _evaluation(tmp_path / "a.json", [True, False, False, False, True, False])
+    b = _evaluation(tmp_path / "b.json", [True, True, True, True, False, False])
+    monkeypatch.setattr(sys, "argv", ["compare_episodes", a, b])
+    assert compare.main() == 0
+    out = capsys.readouterr().out
+    assert "(2/6, 95% Wilson)" in out and "(4/6, 95% Wilson)" in out
+    assert "only the second: 3, only the first: 1, p = 0.62" in out
+    other = _evaluation(tmp_path / "c.json", [True] * 6, states="holdout")
+    monkeypatch.setattr(sys, "argv", ["compare_episodes", a, other])
+    assert compare.main() == 2
+    assert "not the same states" in capsys.readouterr().err
+
+
+def test_label_cost_ranks_of_the_demonstrations_own_steps(tiny_library: DemoLibrary, tmp_path: Path) -> None:  # noqa: F811
+    """A demonstration's own state registers best onto itself: its labels are all rank 0."""
+    ranks_script = _script("label_cost_ranks")
+    write_labels(demo_labels(tiny_library), tmp_path / "labels.h5")
+    ranks, n_runs = ranks_script.cost_ranks(FeatureExtractor(tiny_library, "bias_cost"), str(tmp_path / "labels.h5"),
+                                            "overhand")
+    assert (ranks, n_runs) == ([0, 0, 0], 1)
