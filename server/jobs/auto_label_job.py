@@ -238,8 +238,12 @@ def auto_label(params: dict[str, Any], progress: ProgressReporter) -> dict[str, 
         lib = job_library(session, p.task)
         labeler_id = _oracle_labeler(session).id
         model = _guide_qmodel_json(session, p.guide_model_id, task=p.task, library=lib)
-        oracle_params = {"expert": p.expert_params, "search": lambda: p.search_params(model),
-                         "oracle": lambda: p.oracle_params(model)}[p.labeler]()
+        if p.labeler == "expert":
+            oracle_params = p.expert_params()
+        elif p.labeler == "search":
+            oracle_params = p.search_params(model)
+        else:
+            oracle_params = p.oracle_params(model)
     if p.start_segment is not None and p.start_segment not in lib.library.names:
         raise JobError(f"the library {lib.name} has no segment {p.start_segment!r}")
     seeds: list[int | None] = [*start_seeds(p.seed, p.n)] if p.start == "perturbed" else [None] * p.n

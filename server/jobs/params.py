@@ -176,7 +176,6 @@ class AutoLabelParams(BaseModel):
         from core.learning.expert import ROUND_SIZE
         from core.learning.oracle import TASK_ORACLE_DEFAULTS
 
-        search_only = ("width", "depth")
         if self.labeler == "search":
             given = [name for name in ("n_candidates", "rollouts", "rounds", "max_simulations", "broaden")
                      if getattr(self, name) is not None]
@@ -186,7 +185,7 @@ class AutoLabelParams(BaseModel):
             if self.guide_model_id is None:
                 raise ValueError("the search labeler needs guide_model_id: the Q-model of its lookahead")
             return self
-        given = [name for name in search_only if getattr(self, name) is not None]
+        given = [name for name in ("width", "depth") if getattr(self, name) is not None]
         if given:
             raise ValueError(f"{', '.join(given)}: options of the search labeler (labeler='search')")
         if self.labeler == "expert":
