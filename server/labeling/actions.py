@@ -60,7 +60,6 @@ from server.labeling.start_orders import ChosenStart, agreement_start, least_sur
 from server.labeling.task_info import TaskInfo, perturbation_available, task_info
 from server.labeling.views import (
     UNSIMULATED_ARRAYS,
-    candidate_public,
     candidates_of,
     load_execution,
     progress,
@@ -204,8 +203,8 @@ def request_simulations(session: Session, ctx: LabelingContext, execution: Execu
                                    request_seq=seq)
         for c in to_queue
     )
-    for candidate in to_queue:
-        ctx.broker.publish(execution.id, "candidate", candidate_public(candidate, info.goal))
+    for candidate in to_queue:  # from the database: a simulation may have started or even finished by now
+        ctx.candidate_changed(execution.id, candidate.id)
     return [c.segment_name for c in to_queue], already
 
 

@@ -4,6 +4,7 @@ its likely next step prepared)."""
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -33,6 +34,9 @@ class LabelingContext:
     viewer: Any = None  # server.viewer.bridge.ViewerBridge, if running
     preparer: Preparer | None = None  # next starts and next steps, prepared in idle worker time
     scorer: ModelScorer = field(default_factory=ModelScorer)
+    # Serializes read-then-publish of candidate events: without it, a thread that read "running"
+    # could publish after another thread published "done", and the page would show a stale status.
+    _candidate_events: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
     def changed(self, execution_id: int) -> None:
         """After a committed change of an execution: tell its pages and viewers; what was prepared
@@ -45,13 +49,15 @@ class LabelingContext:
         prepare_likely_next_step(self, execution_id)
 
     def candidate_changed(self, execution_id: int, candidate_id: int) -> None:
-        with self.session_factory() as session:
+        """Tell the execution's pages a candidate's stored state (read now, so events arrive in the
+        order of the database's changes)."""
+        with self._candidate_events, self.session_factory() as session:
             candidate = session.get(Candidate, candidate_id, options=[defer(c) for c in UNSIMULATED_ARRAYS])
             if candidate is None:
                 return
             goal = goal_of(session, candidate)
             has_replay = session.scalar(select(Candidate.replay_rope.is_not(None)).where(Candidate.id == candidate_id))
             payload = candidate_public(candidate, goal, has_replay=bool(has_replay))
-        self.broker.publish(execution_id, "candidate", payload)
+            self.broker.publish(execution_id, "candidate", payload)
         if payload["status"] in ("done", "error"):
             prepare_likely_next_step(self, execution_id)

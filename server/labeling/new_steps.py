@@ -22,7 +22,7 @@ from server.labeling.libraries import LoadedLibrary, component_dict
 from server.labeling.prepared import PreparedStep, step_key
 from server.labeling.simulator import result_values, state_digest
 from server.labeling.task_info import TaskInfo, known_tasks, perturbation_available, task_info
-from server.labeling.views import candidate_public, candidates_of, step_scores, steps_of, ties
+from server.labeling.views import candidates_of, step_scores, steps_of, ties
 
 if TYPE_CHECKING:
     from server.labeling.context import LabelingContext
@@ -139,5 +139,4 @@ def adopt_running(ctx: LabelingContext, step: Step, lib: LoadedLibrary, info: Ta
         segment = lib.library[candidate.segment_name]
         request = ctx.simulator.make_request(candidate=candidate, step=step, segment=segment, mdp=info.mdp,
                                              request_seq=seq)
-        if ctx.simulator.adopt(request, future):
-            ctx.broker.publish(step.execution_id, "candidate", candidate_public(candidate, info.goal))
+        ctx.simulator.adopt(request, future)  # which tells the pages (its listener)

@@ -24,6 +24,7 @@ from tests.e2e.conftest import TINY_SEGMENTS, LiveServer, PageFactory, pending_r
 pytestmark = pytest.mark.slow
 
 SIM_TIMEOUT = 90_000  # ms: candidate simulations on a shared 2-core machine
+REPLAY_TIMEOUT = 30_000  # ms
 
 
 def start_execution(page: Any, server: LiveServer) -> int:
@@ -64,6 +65,20 @@ def wait_step(page: Any, index: int, server: LiveServer) -> None:
                              f"server threads:\n{server.thread_dump()}") from None
 
 
+def expect_replay(page: Any, segment: str, server: LiveServer) -> None:
+    """Wait until ``segment``'s replay is loaded. It is one database read, but on a loaded CI machine
+    it queues behind the step's other simulations, so it gets more than the default 5 s."""
+    try:
+        expect(page.locator(f'body[data-replay="{segment}"]')).to_have_count(1, timeout=REPLAY_TIMEOUT)
+    except AssertionError as error:
+        said = page.evaluate("window.knotlabSaid ?? []")
+        log = "\n".join(server.log().splitlines()[-40:])
+        raise AssertionError(f"{error}\nframe label: {page.locator('#frame-label').text_content()!r}\n"
+                             f"selected: {page.locator('#candidates li[aria-selected=true]').get_attribute('data-segment')}\n"
+                             f"said: {said}\npage errors: {page.errors[-5:]}\n"
+                             f"requests without an answer: {pending_requests(page)}\nserver log:\n{log}") from None
+
+
 def steps_in_db(server: LiveServer, execution_id: int) -> list[Step]:
     engine = create_db_engine(server.db_url)
     try:
@@ -90,7 +105,7 @@ def test_label_an_execution_to_the_knot_with_the_keyboard(labeling_server: LiveS
     for index, segment in enumerate(TINY_SEGMENTS[:3]):
         wait_step(page, index, labeling_server)
         choose_by_keyboard(page, segment)
-        expect(page.locator(f'body[data-replay="{segment}"]')).to_have_count(1)  # its replay is loaded
+        expect_replay(page, segment, labeling_server)
         expect(page.locator("#frame-label")).to_contain_text("/")
         if index == 0:
             play = page.locator("#play")

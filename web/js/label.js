@@ -305,6 +305,8 @@ function apply(raw) {
     state.selected = cur.candidates.findIndex((c) => c.segment === keepSegment);
   }
   render();
+  const wasDone = keepSegment && previous.candidates.find((c) => c.segment === keepSegment)?.status === "done";
+  if (keepSegment && !wasDone && selectedCandidate()?.status === "done") playSelected(); // it finished meanwhile
   autoSelect();
   schedulePoll();
 }
@@ -317,6 +319,9 @@ function applyCandidate(data) {
   if (i < 0) { scheduleReload(); return; } // not of the step on screen: refresh
   const before = cur.candidates[i];
   const next = normalizeCandidate(data, i);
+  // A finished simulation is final. An event saying otherwise was overtaken by a later answer
+  // (GET current, or the stream's own "done"), and applying it would hide the replay for good.
+  if (before.status === "done" && next.status !== "done") return;
   if (before.status === "running" && next.status === "running") next.runningSince = before.runningSince;
   // Events carry the simulation, not the model's scores (GET current does): keep those on the row.
   if (next.q === null) next.q = before.q;
