@@ -334,11 +334,14 @@ function applyCandidate(data) {
 }
 
 // Select the best candidate as soon as its simulation is ready, so the expert watches it without
-// a key press.
+// a key press: the first one with a replay (one that was not executed has nothing to watch), or
+// the first finished one once none is left to wait for.
 function autoSelect() {
   const cur = state.current;
   if (state.selected >= 0 || !cur || cur.status !== "in_progress") return;
-  const first = cur.candidates.findIndex((c) => c.status === "done");
+  let first = cur.candidates.findIndex((c) => c.status === "done" && c.hasReplay);
+  const waiting = cur.candidates.some((c) => c.status === "queued" || c.status === "running");
+  if (first < 0 && !waiting) first = cur.candidates.findIndex((c) => c.status === "done");
   if (first < 0) return;
   state.selected = first;
   render();
