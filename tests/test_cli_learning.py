@@ -167,7 +167,8 @@ def test_label_guide_must_be_a_q_model_of_the_library(
     assert not (tmp_path / "labels.h5").exists()
 
 
-def test_committed_figure_eight_oracle_labels_are_what_the_task_defaults_make(capsys: pytest.CaptureFixture[str]) -> None:
+def test_committed_figure_eight_oracle_labels_are_what_the_task_defaults_make(
+        capsys: pytest.CaptureFixture[str]) -> None:
     """`knotlab label --auto --labeler oracle --task figure_eight` searches as the oracle's committed labels
     were made (the bootstrapped oracle): resuming them to their 130 executions has nothing left to do."""
     labels = Path(__file__).resolve().parents[1] / "docs/results/figure_eight/labels_oracle.h5"
@@ -245,7 +246,8 @@ def test_committed_overhand_labels_are_what_the_search_teacher_makes(capsys: pyt
     assert "search_depth 3 (asked: 2)" in capsys.readouterr().err
 
 
-def test_committed_figure_eight_labels_are_what_the_search_teacher_makes(capsys: pytest.CaptureFixture[str]) -> None:
+def test_committed_figure_eight_labels_are_what_the_search_teacher_makes(
+        capsys: pytest.CaptureFixture[str]) -> None:
     """The committed figure-eight labels are the search teacher's, guided by the committed model (trained on
     the oracle's labels, sha256 27af018177..., `labels_oracle.h5`): resuming them to their 80 executions
     has nothing left to do."""

@@ -66,16 +66,16 @@ def wait_step(page: Any, index: int, server: LiveServer) -> None:
 
 
 def expect_replay(page: Any, segment: str, server: LiveServer) -> None:
-    """Wait until ``segment``'s replay is loaded. It is one database read, but on a loaded CI machine
-    it queues behind the step's other simulations, so it gets more than the default 5 s."""
+    """Wait until ``segment``'s replay is loaded: a database read, which on a loaded machine can take
+    more than the default 5 s. On failure, say what the page showed and said."""
     try:
         expect(page.locator(f'body[data-replay="{segment}"]')).to_have_count(1, timeout=REPLAY_TIMEOUT)
     except AssertionError as error:
         said = page.evaluate("window.knotlabSaid ?? []")
+        selected = page.locator("#candidates li[aria-selected=true]").get_attribute("data-segment")
         log = "\n".join(server.log().splitlines()[-40:])
         raise AssertionError(f"{error}\nframe label: {page.locator('#frame-label').text_content()!r}\n"
-                             f"selected: {page.locator('#candidates li[aria-selected=true]').get_attribute('data-segment')}\n"
-                             f"said: {said}\npage errors: {page.errors[-5:]}\n"
+                             f"selected: {selected}\nsaid: {said}\npage errors: {page.errors[-5:]}\n"
                              f"requests without an answer: {pending_requests(page)}\nserver log:\n{log}") from None
 
 

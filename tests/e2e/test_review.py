@@ -81,7 +81,8 @@ def test_bob_rejects_alices_step_with_a_reason_and_the_accepted_export_leaves_it
     expect(committed).to_have_count(1)
     expect(committed).to_have_attribute("data-segment", SEGMENTS[0])  # add_execution commits rank 0
     expect(page.locator("#review-candidates li[data-kind='misgrasp']")).to_have_count(1)  # rank 1's outcome
-    expect(page.locator(f"body[data-replay='{SEGMENTS[0]}']")).to_have_count(1, timeout=30_000)  # the committed action plays (a slow read on a loaded machine)
+    # the committed action plays (its replay is a slow read on a loaded machine)
+    expect(page.locator(f"body[data-replay='{SEGMENTS[0]}']")).to_have_count(1, timeout=30_000)
     expect(page.locator("#frame-label")).to_contain_text("/12")
 
     page.keyboard.press("x")
