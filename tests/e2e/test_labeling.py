@@ -24,7 +24,7 @@ from tests.e2e.conftest import TINY_SEGMENTS, LiveServer, PageFactory, pending_r
 pytestmark = pytest.mark.slow
 
 SIM_TIMEOUT = 90_000  # ms: candidate simulations on a shared 2-core machine
-REPLAY_TIMEOUT = 30_000  # ms
+REPLAY_TIMEOUT = 30_000  # ms: a replay is one database read, slow on a loaded machine
 
 
 def start_execution(page: Any, server: LiveServer) -> int:

@@ -19,6 +19,7 @@ from db.models import ExecutionStatus, Labeler, Library, Step, StepReview
 from db.session import create_db_engine, create_session_factory
 from tests.db.sample_data import SEGMENTS, add_execution
 from tests.e2e.conftest import LiveServer, PageFactory, screenshot
+from tests.e2e.test_labeling import REPLAY_TIMEOUT
 
 
 @pytest.fixture(scope="module")
@@ -81,8 +82,8 @@ def test_bob_rejects_alices_step_with_a_reason_and_the_accepted_export_leaves_it
     expect(committed).to_have_count(1)
     expect(committed).to_have_attribute("data-segment", SEGMENTS[0])  # add_execution commits rank 0
     expect(page.locator("#review-candidates li[data-kind='misgrasp']")).to_have_count(1)  # rank 1's outcome
-    # the committed action plays (its replay is a slow read on a loaded machine)
-    expect(page.locator(f"body[data-replay='{SEGMENTS[0]}']")).to_have_count(1, timeout=30_000)
+    # the committed action plays
+    expect(page.locator(f"body[data-replay='{SEGMENTS[0]}']")).to_have_count(1, timeout=REPLAY_TIMEOUT)
     expect(page.locator("#frame-label")).to_contain_text("/12")
 
     page.keyboard.press("x")
