@@ -79,6 +79,19 @@ def expect_replay(page: Any, segment: str, server: LiveServer) -> None:
                              f"requests without an answer: {pending_requests(page)}\nserver log:\n{log}") from None
 
 
+def wait_answered(page: Any, held: list[Any], server: LiveServer) -> None:
+    """Wait until a routed request's answer is in ``held``: the server's work (a database write that
+    can wait for a simulation's) may take seconds on a loaded machine."""
+    deadline = time.monotonic() + REPLAY_TIMEOUT / 1000
+    while not held:
+        if time.monotonic() > deadline:
+            said = page.evaluate("window.knotlabSaid ?? []")
+            log = "\n".join(server.log().splitlines()[-40:])
+            raise AssertionError(f"no answer in {REPLAY_TIMEOUT / 1000:.0f} s\nsaid: {said}\n"
+                                 f"requests without an answer: {pending_requests(page)}\nserver log:\n{log}")
+        page.wait_for_timeout(100)  # route handlers run while the page waits
+
+
 def steps_in_db(server: LiveServer, execution_id: int) -> list[Step]:
     engine = create_db_engine(server.db_url)
     try:
@@ -174,7 +187,8 @@ def test_undo_and_failure(labeling_server: LiveServer, new_page: PageFactory) ->
     held: list[Any] = []
     page.route("**/failure", lambda route: held.append((route, route.fetch())))
     page.keyboard.press("f")
-    page.wait_for_timeout(1500)  # the stream event and the reload it triggers take ~0.1 s
+    wait_answered(page, held, labeling_server)
+    page.wait_for_timeout(1000)  # the stream event (sent before the answer) and its reload take ~0.1 s
     assert len(held) == 1
     expect(page.locator("#execution-status")).to_have_text("in progress")
     route, answer = held[0]
