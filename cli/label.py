@@ -54,6 +54,7 @@ def run_label(args: argparse.Namespace) -> int:
         params = _search_params(args, library)
         made_by.update(labeler="search", search_width=params.width, search_depth=params.depth,
                        search_model_sha1=hashlib.sha1(params.model.encode()).hexdigest())
+        made_by["search_rounds"] = args.rounds or 0
     else:
         if args.rounds is not None or args.rollouts is not None:
             raise CliError("--rounds, --rollouts: options of --labeler expert")
@@ -105,9 +106,12 @@ def run_label(args: argparse.Namespace) -> int:
             last_write = time.perf_counter()
 
     def next_round(index: int, ids: range, guided: bool) -> None:
-        if args.labeler == "expert":  # (the search teacher labels in one round)
+        if args.labeler == "expert":
             how = ("rollouts by, and starts where goes wrong, a bias_cost model of the earlier rounds" if guided
                    else "nearest-neighbour rollouts")
+        elif args.labeler == "search":
+            how = ("starts a few actions into the runs of a bias_cost model of the earlier rounds" if guided
+                   else "from the drawn starts")
         else:
             how = "guided by a bias_cost model of the earlier rounds" if guided else "unguided"
         bar.write(f"round {index}: executions {ids.start}-{ids.stop - 1}, {how}")
@@ -121,6 +125,11 @@ def run_label(args: argparse.Namespace) -> int:
 
             label_bootstrapped(library, config, n=args.n, every=args.rounds or args.n, seed=seed, params=expert,
                                kept=kept, executor=executor, on_round=next_round, on_result=done)
+        elif args.labeler == "search" and args.rounds:
+            from core.learning.oracle_bootstrap import label_bootstrapped
+
+            label_bootstrapped(library, config, n=args.n, every=args.rounds, seed=seed, params=params, kept=kept,
+                               executor=executor, on_round=next_round, on_result=done)
         elif args.bootstrap:
             from core.learning.oracle_bootstrap import label_bootstrapped
 
@@ -148,7 +157,7 @@ def run_label(args: argparse.Namespace) -> int:
 
 
 ORACLE_ONLY = ("max_simulations", "broaden", "guide", "bootstrap")
-EXPERT_ONLY = ("rollouts", "rounds", "n_candidates")
+EXPERT_ONLY = ("rollouts", "n_candidates")  # --rounds: the expert's and the search teacher's
 SEARCH_ONLY = ("model", "width", "depth")
 
 
@@ -158,7 +167,10 @@ def _search_params(args: argparse.Namespace, library: str) -> Any:
 
     given = [f"--{o.replace('_', '-')}" for o in (*ORACLE_ONLY, *EXPERT_ONLY) if getattr(args, o) is not None]
     if given:
-        raise CliError(f"{', '.join(given)}: not options of --labeler search (it has --model, --width, --depth)")
+        raise CliError(f"{', '.join(given)}: not options of --labeler search (it has --model, --width, --depth, "
+                       "--rounds)")
+    if args.rounds is not None and args.rounds < 0:
+        raise CliError(f"--rounds {args.rounds}: give a round size >= 1 (0: one round)")
     if not args.model:
         raise CliError("--labeler search needs --model: the Q-model of its lookahead (knotlab train "
                        "--features bias_cost_landmarks --C 100 --D 100 makes Table I's)")
@@ -229,15 +241,18 @@ def _resumable(path: Path, task: str, n: int, made_by: dict[str, int | str]) -> 
         return LabelSet((), (), task)
     attrs = read_label_attrs(path)
     # what files without these attributes were made with
-    default = {"labeler": "oracle", "oracle_broaden": "", "oracle_guide_sha1": "", "oracle_bootstrap": 0}
+    default = {"labeler": "oracle", "oracle_broaden": "", "oracle_guide_sha1": "", "oracle_bootstrap": 0,
+               "search_rounds": 0}
     recorded = {**default, **attrs}
     asked = {**default, **made_by}
 
     def show(value: object) -> str:
         return repr(value) if isinstance(value, str) else str(value)
 
+    # one round of the search teacher is the first round of rounds of K as long as its executions are below K
+    one_round = recorded["search_rounds"] == 0
     differ = [f"{k} {show(recorded[k])} (asked: {show(v)})" for k, v in asked.items()
-              if k in recorded and recorded[k] != v]
+              if k in recorded and recorded[k] != v and not (k == "search_rounds" and one_round)]
     if differ:
         raise CliError(f"{path} was labelled with {', '.join(differ)}: cannot resume into it")
     labels = read_labels(path).for_task(task)
@@ -250,6 +265,11 @@ def _resumable(path: Path, task: str, n: int, made_by: dict[str, int | str]) -> 
                            f"{r.execution_id} of these starts: cannot resume into it")
     if any(f.execution_id is None or not 0 <= f.execution_id < n for f in labels.failures):
         raise CliError(f"{path} holds failure states of no execution below --n {n}: cannot resume into it")
+    rounds = asked["search_rounds"]
+    ids = [r.execution_id for r in labels.runs] + [f.execution_id or 0 for f in labels.failures]
+    if one_round and isinstance(rounds, int) and rounds and any(i >= rounds for i in ids):
+        raise CliError(f"{path} was labelled in one round, beyond the first round of --rounds {rounds}: cannot "
+                       "resume into it")
     return labels
 
 
@@ -272,7 +292,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--rollouts", type=int, help="expert: intermediate candidates judged by a rollout (default 3)")
     p.add_argument("--rounds", type=int, metavar="K",
                    help="expert: DAgger-style rounds of K executions, each after the first judged by and starting "
-                        "where a model of the earlier rounds goes wrong (default 30; 0: one round)")
+                        "where a model of the earlier rounds goes wrong (default 30; 0: one round); search: "
+                        "rounds of K, each after the first starting a few actions into a model of the earlier "
+                        "rounds' own runs (default: one round)")
     p.add_argument("--model", help="search: the Q-model (knotlab train) of the teacher's lookahead")
     p.add_argument("--width", type=int, help="search: the lookahead's beam width (default 3)")
     p.add_argument("--depth", type=int, help="search: the lookahead's depth (default 3)")

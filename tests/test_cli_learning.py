@@ -229,6 +229,18 @@ def test_label_with_the_search_teacher(tiny_library_path: Path, tmp_path: Path,
     assert all(s.labeler == "search teacher" for r in read_labels(out).runs for s in r.steps)
     assert main([*search[:-4], "--width", "2", "--depth", "1", "--resume"]) == 2  # another search: not mixed in
     assert "search_width 1 (asked: 2)" in capsys.readouterr().err
+    # DAgger rounds: the one-round file is round 0 of rounds of 1 (where round 1 starts is tested in
+    # tests/core/learning/test_search_teacher.py)
+    assert main([*search, "--rounds", "-1"]) == 2
+    assert "--rounds -1: give a round size >= 1" in capsys.readouterr().err
+    assert main([*search, "--n", "2", "--rounds", "1", "--resume"]) == 0  # (the last --n counts)
+    assert "round 1: executions 1-1, " in capsys.readouterr().out
+    assert read_label_attrs(out)["search_rounds"] == 1
+    assert main([*search, "--n", "3", "--resume"]) == 2  # one round: not the same labels
+    assert "search_rounds 1 (asked: 0)" in capsys.readouterr().err
+    assert main([*search, "--n", "2", "--out", str(tmp_path / "two.h5")]) == 0
+    assert main([*search, "--n", "3", "--out", str(tmp_path / "two.h5"), "--rounds", "1", "--resume"]) == 2
+    assert "beyond the first round of --rounds 1" in capsys.readouterr().err
 
 
 def test_committed_overhand_labels_are_what_the_search_teacher_makes(capsys: pytest.CaptureFixture[str]) -> None:

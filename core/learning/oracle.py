@@ -274,6 +274,7 @@ class Labeller:
 
     def label(self, execution_id: int, draw_seed: int) -> OracleResult:
         from core.learning.expert import Expert
+        from core.learning.search_teacher import SearchTeacher
 
         labeler = self.labeler
         start = start_state(labeler, self.starts, draw_seed)
@@ -281,6 +282,9 @@ class Labeller:
             remaining = None
             if self.dagger:  # start where the rollout policy (the current model) goes wrong
                 start, remaining = labeler.policy_start(start, labeler.rollout_policy)
+            return labeler.label(start, execution_id=execution_id, seed=draw_seed, remaining=remaining)
+        if isinstance(labeler, SearchTeacher) and labeler.rollout_policy is not None:
+            start, remaining = labeler.policy_start(start, labeler.policy_steps(draw_seed))
             return labeler.label(start, execution_id=execution_id, seed=draw_seed, remaining=remaining)
         return labeler.label(start, execution_id=execution_id, seed=draw_seed)
 
@@ -303,7 +307,8 @@ def label_many(library_path: str, config: EpisodeConfig, *, n: int, seed: int = 
     results in execution order. ``params``: the oracle's, or the judging expert's
     (``core.learning.expert.ExpertParams``; with ``dagger`` each execution starts where the expert's
     rollout model goes wrong, see ``Expert.policy_start``), or the search teacher's
-    (``core.learning.search_teacher.SearchTeacherParams``)."""
+    (``core.learning.search_teacher.SearchTeacherParams``; with a ``rollout_model`` each execution starts
+    a few of that model's actions in, see ``SearchTeacher.policy_start``)."""
     from core.benchmark.tasks import draw_seeds
 
     params = params or OracleParams()

@@ -1,5 +1,5 @@
 """Labelling in rounds, each round guided by a Q-model trained on the rounds before (the bootstrapped
-oracle, and the judging expert's DAgger-style rounds).
+oracle, and the judging expert's and the search teacher's DAgger-style rounds).
 
 Executions 0..n-1 are labelled in rounds of ``every``: round 0 with the plain oracle (candidates in
 registration-cost order), round r with the oracle guided (``OracleParams.guide``) by a bias + cost
@@ -28,6 +28,7 @@ from core.parallel.executor import Executor
 
 if TYPE_CHECKING:
     from core.learning.expert import ExpertParams
+    from core.learning.search_teacher import SearchTeacherParams
 
 GUIDE_TRAINING = TrainConfig(feature_set="bias_cost", C=100.0, D=1.0)
 
@@ -57,7 +58,7 @@ def train_guide(library_path: str, labels: LabelSet, *, task: str) -> str:
 
 
 def label_bootstrapped(library_path: str, config: EpisodeConfig, *, n: int, every: int, seed: int,
-                       params: OracleParams | ExpertParams, kept: LabelSet, n_workers: int = 1,
+                       params: OracleParams | ExpertParams | SearchTeacherParams, kept: LabelSet, n_workers: int = 1,
                        executor: Executor | None = None,
                        on_round: Callable[[int, range, bool], None] | None = None,
                        on_result: Callable[[OracleResult], None] | None = None) -> list[OracleResult]:
@@ -65,9 +66,12 @@ def label_bootstrapped(library_path: str, config: EpisodeConfig, *, n: int, ever
 
     The model of the rounds before guides the oracle (``OracleParams.guide``) or, for the judging
     expert (``ExpertParams``), judges its rollouts and picks where each execution starts
-    (``label_many(dagger=True)``). ``on_round(index, executions, guided)`` is called before each round
-    that has work left. ``executor``: as ``label_many``'s (default: a local pool of ``n_workers``)."""
+    (``label_many(dagger=True)``); for the search teacher (``SearchTeacherParams``) its reactive
+    policy takes the first actions of each execution (``SearchTeacher.policy_start``).
+    ``on_round(index, executions, guided)`` is called before each round that has work left.
+    ``executor``: as ``label_many``'s (default: a local pool of ``n_workers``)."""
     from core.learning.expert import ExpertParams
+    from core.learning.search_teacher import SearchTeacherParams
 
     done = {r.execution_id for r in kept.runs} | {f.execution_id for f in kept.failures
                                                  if f.execution_id is not None}
@@ -84,6 +88,8 @@ def label_bootstrapped(library_path: str, config: EpisodeConfig, *, n: int, ever
         guided: LabelerParams
         if isinstance(params, ExpertParams):
             guided, dagger = replace(params, rollout_model=guide), bool(guide)
+        elif isinstance(params, SearchTeacherParams):
+            guided, dagger = replace(params, rollout_model=guide), False  # (the teacher's own DAgger start)
         else:
             guided, dagger = replace(params, guide=guide), False
         results += label_many(library_path, config, n=ids.stop, seed=seed, params=guided, n_workers=n_workers,

@@ -13,6 +13,13 @@ paper's experts judged the simulated candidates (by what could follow them), not
 
 A run that does not tie the knot gives no labels and its start becomes a failure state, as the
 oracle's and the expert's. Deterministic for a start state and a model.
+
+DAgger-style rounds (``rollout_model``; ``core.learning.oracle_bootstrap`` runs them): the labels of
+drawn starts cover the teacher's own path, and a reactive policy trained on them leaves that path in
+its first actions and never comes back (docs/results/learning.md). With a rollout model the teacher
+first lets that model's reactive policy act for ``policy_steps`` actions from the start (1 to half the
+task's budget, drawn per execution) and labels its path from where the policy got to, with the
+actions left; when the policy's next action fails there, that state is where the teacher starts.
 """
 
 from __future__ import annotations
@@ -24,7 +31,7 @@ import numpy as np
 
 from core.benchmark.evaluate import EpisodeConfig, extractor_for_model
 from core.benchmark.mdp import Outcome, Transition, observe
-from core.benchmark.policies import DecisionContext, Lookahead
+from core.benchmark.policies import DecisionContext, Lookahead, Reactive
 from core.demos.library import DemoLibrary
 from core.learning.labels import FailureRecord, LabelledRun, LabelledStep
 from core.learning.oracle import OracleResult
@@ -39,6 +46,7 @@ class SearchTeacherParams:
     model: str  # QModel JSON text (e.g. bias + cost + landmarks, C 100, D 100: Table I's lookahead)
     width: int = 3
     depth: int = 3
+    rollout_model: str = ""  # QModel JSON: start where its reactive policy has taken a few actions
 
     def __post_init__(self) -> None:
         if not self.model:
@@ -66,6 +74,11 @@ class SearchTeacher:
         extractor = extractor_for_model(model, library, parallel=parallel_registration)
         self.lookahead = Lookahead(model, extractor, self.transition, width=params.width, depth=params.depth)
         self.cache = self.lookahead.cache
+        self.rollout_policy: Reactive | None = None
+        if params.rollout_model:
+            rollout = QModel.from_json(params.rollout_model)
+            self.rollout_policy = Reactive(rollout, extractor_for_model(rollout, library,
+                                                                       parallel=parallel_registration))
 
     def close(self) -> None:
         self.transition.close()
@@ -85,6 +98,28 @@ class SearchTeacher:
                 return None
             state, cloud = out.next_state, out.next_cloud_n3
         return None
+
+    def policy_steps(self, draw_seed: int) -> int:
+        """How many actions the rollout policy takes before the teacher labels (1 to half the budget)."""
+        return int(np.random.default_rng([draw_seed, 1]).integers(1, max(1, self.config.max_actions // 2) + 1))
+
+    def policy_start(self, start: RopeState, steps: int) -> tuple[RopeState, int]:
+        """Where the rollout policy's run from ``start`` is after ``steps`` actions, and the actions left
+        there: the state before an action that fails, ``start`` itself when the run ties the knot first."""
+        if self.rollout_policy is None:
+            raise ValueError("policy_start needs SearchTeacherParams.rollout_model")
+        steps = min(steps, self.config.max_actions - 1)  # at least one action is left to label
+        state, cloud = start, observe(start, self.config.mdp)
+        for j in range(steps):
+            decision = self.rollout_policy.choose(state, cloud, context=DecisionContext(
+                goal=self.config.goal, step=j, remaining=self.config.max_actions - j))
+            out = self.cache.get(state, cloud, decision.action)
+            if out.reached(self.config.goal):
+                return start, self.config.max_actions
+            if out.failure is not None:
+                return state, self.config.max_actions - j
+            state, cloud = out.next_state, out.next_cloud_n3
+        return state, self.config.max_actions - steps
 
     def label(self, start: RopeState, *, execution_id: int = 0, seed: int | None = None,
               remaining: int | None = None) -> OracleResult:

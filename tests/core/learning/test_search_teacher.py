@@ -35,6 +35,28 @@ def test_search_teacher_labels_lookaheads_path_or_a_failure_state(tiny_library: 
     assert (failure.state_l13 == start_of(tiny_library, 1).to_array()).all() and failure.execution_id == 5
 
 
+def test_search_teacher_dagger_start_is_where_the_rollout_policy_got_to(tiny_library: DemoLibrary) -> None:  # noqa: F811
+    model = train_model(tiny_library, demo_labels(tiny_library), TrainConfig("bias_cost", C=100.0, D=1.0),
+                        task="overhand").to_json()
+    config = EpisodeConfig.for_task("overhand")
+    teacher = SearchTeacher(tiny_library, config=config,
+                            params=SearchTeacherParams(model=model, width=2, depth=2, rollout_model=model))
+    start = start_of(tiny_library, 1)
+    try:
+        one_in, left = teacher.policy_start(start, 1)
+        result = teacher.label(one_in, execution_id=3, seed=9, remaining=left)
+        tied_first = teacher.policy_start(start, 2)  # the policy ties the knot in its second action
+    finally:
+        teacher.close()
+    assert left == config.max_actions - 1 and not (one_in.to_array() == start.to_array()).all()
+    assert [s.action for s in result.run.steps] == ["demo0-seg02"] and result.run.reached_goal
+    assert tied_first[0] is start and tied_first[1] == config.max_actions
+    steps = {teacher.policy_steps(seed) for seed in range(40)}
+    assert steps == set(range(1, config.max_actions // 2 + 1)) and teacher.policy_steps(7) == teacher.policy_steps(7)
+    with pytest.raises(ValueError, match="needs SearchTeacherParams.rollout_model"):
+        SearchTeacher(tiny_library, config=config, params=SearchTeacherParams(model=model)).policy_start(start, 1)
+
+
 def test_search_teacher_needs_a_model_and_a_positive_beam() -> None:
     with pytest.raises(ValueError, match="needs a Q-model"):
         SearchTeacherParams(model="")
