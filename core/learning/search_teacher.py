@@ -15,8 +15,8 @@ A run that does not tie the knot gives no labels and its start becomes a failure
 oracle's and the expert's. Deterministic for a start state and a model.
 
 DAgger-style rounds (``rollout_model``; ``core.learning.oracle_bootstrap`` runs them): the labels of
-drawn starts cover the teacher's own path, and a reactive policy trained on them leaves that path in
-its first actions and never comes back (docs/results/learning.md). With a rollout model the teacher
+drawn starts cover the teacher's own path, and a reactive policy trained on them often leaves that
+path in its first actions, where no label is (docs/results/learning.md). With a rollout model the teacher
 first lets that model's reactive policy act for ``policy_steps`` actions from the start (1 to half the
 task's budget, drawn per execution) and labels its path from where the policy got to, with the
 actions left; when the policy's next action fails there, that state is where the teacher starts.
