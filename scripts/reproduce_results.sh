@@ -23,15 +23,19 @@ TUNE=${TUNE:-1}  # 0: the paper's C and D (the report says so)
 # Labeler options are recorded in the labels file, and --resume checks them: each task resumes with
 # the labeler that made its committed file (its `labeler` attribute; the oracle's files predate it),
 # a task without one labels afresh with knotlab label's default, the judging expert. The search
-# teacher's files resume with the lookahead model committed beside them (<task>/search_teacher_model.json).
+# teacher's files resume with the lookahead model committed beside them (<task>/search_teacher_model.json)
+# and the round size they record (search_rounds).
 # LABEL_ARGS overrides all of these.
 executions_in() {  # labelled executions in a labels file (those that reached the knot and those that did not)
     .venv/bin/python -c 'import sys; from cli.common import labelled_executions; from core.learning.labels import read_labels
 print(labelled_executions(read_labels(sys.argv[1])))' "$1"
 }
+attr_of() {  # a labels file's root attribute $2, or $3 when absent
+    .venv/bin/python -c 'import sys, h5py; print(h5py.File(sys.argv[1], "r").attrs.get(sys.argv[2], sys.argv[3]))' "$@"
+}
 labeler_of() {
     [ -f "$1" ] || { echo expert; return; }
-    .venv/bin/python -c 'import sys, h5py; print(h5py.File(sys.argv[1], "r").attrs.get("labeler", "oracle"))' "$1"
+    attr_of "$1" labeler oracle
 }
 
 table2=()
@@ -46,7 +50,11 @@ for task in $TASKS; do
     fi
     labeler=$(labeler_of "runs/$task/labels.h5")
     label_args="--labeler $labeler"
-    [ "$labeler" != search ] || label_args+=" --model docs/results/$task/search_teacher_model.json"
+    if [ "$labeler" = search ]; then
+        label_args+=" --model docs/results/$task/search_teacher_model.json"
+        rounds=$(attr_of "runs/$task/labels.h5" search_rounds 0)  # DAgger-style rounds, if it was made in them
+        [ "$rounds" = 0 ] || label_args+=" --rounds $rounds"
+    fi
     label_args=${LABEL_ARGS:-$label_args}
     n_labels=${N_LABELS:-130}
     [ -n "$N_LABELS" ] || [ ! -f "docs/results/$task/labels.h5" ] || n_labels=$(executions_in "docs/results/$task/labels.h5")
