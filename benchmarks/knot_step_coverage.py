@@ -103,9 +103,9 @@ def main() -> None:
                          key=lambda r: r[0])
     covered = [r for r in results if r[2]]
     lo, hi = wilson_interval(len(covered), len(results))
-    print(f"task {args.task}: {len(results)} of {len(episodes)} episodes in {args.episodes} were still running at "
-          f"step index {args.step} and failed ({states} states); {args.k} cheapest candidates simulated there "
-          f"({time.perf_counter() - t0:.0f} s)")
+    print(f"task {args.task}: {len(results)} of {len(episodes[:args.n])} episodes in {args.episodes} were still "
+          f"running at step index {args.step} and failed ({states} states); {args.k} cheapest candidates "
+          f"simulated there ({time.perf_counter() - t0:.0f} s)")
     print(f"  a candidate ties the knot there: {len(covered)}/{len(results)} = {len(covered) / len(results):.0%} "
           f"(95% Wilson {lo:.0%}-{hi:.0%}); tying candidates per such state: "
           f"{sum(len(r[2]) for r in covered) / max(1, len(covered)):.1f}")
