@@ -40,26 +40,26 @@ def _start_state(task: str, states: str, index: int):
 def _one(job: Job) -> Result:
     import numpy as np
 
-    from core.benchmark.evaluate import EpisodeConfig, PolicySpec, build_policy
+    from core.benchmark.evaluate import EpisodeConfig
     from core.benchmark.mdp import Transition, observe
     from core.benchmark.tasks import TASKS
     from core.datasets import data_path
+    from core.demos.library import read_library
+    from core.learning.features import FeatureExtractor
 
     task, states, index, actions, k, chosen, recorded_crossings = job
     config = EpisodeConfig.for_task(task)
     state = _start_state(task, states, index)
+    library = read_library(str(data_path(TASKS[task].library_file)))
+    extractor = FeatureExtractor(library, "bias_cost", parallel=False)  # for the registration costs
+    segments = {seg.name: seg for seg in library.segments}
     with Transition(config.mdp) as transition:
-        policy = build_policy(PolicySpec("nn", str(data_path(TASKS[task].library_file)),
-                                         parallel_registration=False), transition)
-        library = policy.extractor.library  # type: ignore[attr-defined]
-        segments = {seg.name: seg for seg in library.segments}
         crossings = -1
         for action in actions:
             outcome = transition(state, segments[action])
             state, crossings = outcome.next_state, outcome.n_crossings
         cloud = observe(state, config.mdp)
-        order_a = np.argsort(policy.extractor.costs(cloud), kind="stable")  # type: ignore[attr-defined]
-        names = [library.names[a] for a in order_a]
+        names = [library.names[a] for a in np.argsort(extractor.costs(cloud), kind="stable")]
         tying = [rank for rank, name in enumerate(names[:k])
                  if transition(state, segments[name], scene_cloud_n3=cloud).reached(config.goal)]
     matched = not actions or crossings == recorded_crossings

@@ -241,18 +241,16 @@ def _resumable(path: Path, task: str, n: int, made_by: dict[str, int | str]) -> 
         return LabelSet((), (), task)
     attrs = read_label_attrs(path)
     # what files without these attributes were made with
-    default = {"labeler": "oracle", "oracle_broaden": "", "oracle_guide_sha1": "", "oracle_bootstrap": 0,
-               "search_rounds": 0}
+    default: dict[str, int | str] = {"labeler": "oracle", "oracle_broaden": "", "oracle_guide_sha1": "",
+                                     "oracle_bootstrap": 0, "search_rounds": 0}
     recorded = {**default, **attrs}
     asked = {**default, **made_by}
 
     def show(value: object) -> str:
         return repr(value) if isinstance(value, str) else str(value)
 
-    # one round of the search teacher is the first round of rounds of K as long as its executions are below K
-    one_round = recorded["search_rounds"] == 0
     differ = [f"{k} {show(recorded[k])} (asked: {show(v)})" for k, v in asked.items()
-              if k in recorded and recorded[k] != v and not (k == "search_rounds" and one_round)]
+              if k in recorded and recorded[k] != v and k != "search_rounds"]  # (checked below)
     if differ:
         raise CliError(f"{path} was labelled with {', '.join(differ)}: cannot resume into it")
     labels = read_labels(path).for_task(task)
@@ -265,9 +263,12 @@ def _resumable(path: Path, task: str, n: int, made_by: dict[str, int | str]) -> 
                            f"{r.execution_id} of these starts: cannot resume into it")
     if any(f.execution_id is None or not 0 <= f.execution_id < n for f in labels.failures):
         raise CliError(f"{path} holds failure states of no execution below --n {n}: cannot resume into it")
-    rounds = asked["search_rounds"]
+    # one round of the search teacher is the first round of rounds of K as long as its executions are below K
+    had, rounds = int(recorded["search_rounds"]), int(asked["search_rounds"])
+    if had != rounds and had:
+        raise CliError(f"{path} was labelled with search_rounds {had} (asked: {rounds}): cannot resume into it")
     ids = [r.execution_id for r in labels.runs] + [f.execution_id or 0 for f in labels.failures]
-    if one_round and isinstance(rounds, int) and rounds and any(i >= rounds for i in ids):
+    if had != rounds and any(i >= rounds for i in ids):
         raise CliError(f"{path} was labelled in one round, beyond the first round of --rounds {rounds}: cannot "
                        "resume into it")
     return labels
