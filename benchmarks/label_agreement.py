@@ -30,7 +30,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--task", default="overhand")
     ap.add_argument("--labels", required=True)
-    ap.add_argument("--features", default="bias_cost", help="comma-separated landmark-free feature sets")
+    ap.add_argument("--features", default="bias_cost", help="comma-separated feature sets (landmarks: drawn per fold)")
     ap.add_argument("--C", default="100", help="comma-separated")
     ap.add_argument("--D", type=float, default=1.0)
     ap.add_argument("--margins", default="trajectory", choices=["trajectory", "judged"])

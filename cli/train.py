@@ -83,7 +83,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("train", help="fit an MMQE Q-function on labels")
     common.add_options(p)
     p.add_argument("--features", default="bias_cost",
-                   help="bias_cost, bias_cost_components, bias_cost_ee, bias_cost_landmarks, all")
+                   help="bias_cost, bias_cost_components, bias_cost_ee, bias_cost_landmarks, "
+                        "bias_cost_action_landmarks (landmarks per action), all")
     p.add_argument("--C", type=float, default=100.0)
     p.add_argument("--D", type=float, default=1.0)
     p.add_argument("--labels", help="labels HDF5 (default runs/<task>/labels.h5)")

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from core.demos.library import DemoLibrary
+from core.learning.features import uses_landmarks
 from core.learning.labels import LabelledStep, LabelSet
 from core.learning.mmqe import MMQEParams
 from core.learning.qmodel import fit_mmqe
@@ -93,22 +94,28 @@ def pick_among_cheapest(q_a: np.ndarray, cost_a: np.ndarray, among: int | None) 
 def cross_validate(library: DemoLibrary, labels: LabelSet, config: TrainConfig, *, goal: str, folds: int = 5,
                    seed: int = 0, among: int | None = None,
                    progress: Callable[[int, int], None] | None = None) -> CrossValidation:
-    """k-fold cross-validation by execution of ``config`` on ``labels`` (landmark-free feature sets:
-    landmarks are drawn from the training clouds, which would differ per fold). ``among``: the model
-    picks among that many lowest-cost actions only (the labeler's K), else among all."""
-    extractor = make_extractor(library, labels, config)
-    if extractor.landmarks is not None:
-        raise ValueError(f"feature set {config.feature_set!r} uses landmarks; cross-validate landmark-free sets")
+    """k-fold cross-validation by execution of ``config`` on ``labels``. ``among``: the model picks among
+    that many lowest-cost actions only (the labeler's K), else among all. Feature sets with landmarks
+    draw them per fold from the training clouds (so no held-out state is a landmark) and featurise
+    every fold anew; the others featurise once."""
     runs = [r for r in labels.runs if r.steps]
     fold_r = fold_of_runs(len(runs), folds, seed=seed)
-    executions, failures = labelled_problem(labels, extractor, margins=config.margins)  # featurised once
-    # A failure state trains in the folds its run is not tested in (runs without steps: in all).
     run_fold = {id(r): int(fold_r[i]) for i, r in enumerate(runs)}
+    # A failure state trains in the folds its run is not tested in (runs without steps: in all).
     failure_fold = [run_fold.get(id(r), -1) for r in labels.runs for _ in r.failure_states]
     failure_fold += [-1] * len(labels.failures)
-    cost_column = extractor.feature_names.index("cost")
+    per_fold = uses_landmarks(config.feature_set)
+    if not per_fold:
+        extractor = make_extractor(library, labels, config)
+        executions, failures = labelled_problem(labels, extractor, margins=config.margins)
     model_counts, nn_counts = PickCounts(), PickCounts()
     for k in range(folds):
+        if per_fold:
+            training = LabelSet(tuple(r for r in labels.runs if run_fold.get(id(r), -1) != k), labels.failures,
+                                labels.task_filter)
+            extractor = make_extractor(library, training, config)
+            executions, failures = labelled_problem(labels, extractor, margins=config.margins)
+        cost_column = extractor.feature_names.index("cost")
         train = [r for r in range(len(runs)) if fold_r[r] != k]
         fitted = fit_mmqe([executions[r] for r in train],
                           [f for f, fold in zip(failures, failure_fold, strict=True) if fold != k],

@@ -19,6 +19,11 @@ Features, concatenated in this order (``FeatureExtractor.feature_names`` names e
 - ``landmark[k]`` (K, feature sets ``*_landmarks``): ``exp(-r(s, l_k) / bandwidth)`` for the cheap
   registration cost of landmark cloud l_k onto the state's cloud, normalised to sum 1, identical for
   every action (it cancels in margins but not in Bellman and failure constraints across states).
+- ``landmark[k|a]`` (A K, feature set ``bias_cost_action_landmarks``, after the shared landmarks): the
+  same vector in action a's own block, zero elsewhere: a state-dependent action bias (issue 22;
+  docs/design.md §7). Since the vector sums to 1, a block of equal weights is the plain bias, and
+  the norm penalty keeps a block near that unless labels show the action is better or worse in
+  some states than in others.
 
 Per state everything comes from one ``BatchRegistrar.register_all`` call against the library
 (costs, and the warps for the EE feature and the margins) plus, with landmarks, one
@@ -45,20 +50,27 @@ from core.demos.trajectory import GRIPPERS
 from core.registration.registrar import CHEAP, COMPONENT_NAMES, BatchRegistrar, Registration, RegistrationParams
 from core.registration.transfer import closing_positions
 
-FeatureSetName = Literal["bias_cost", "bias_cost_components", "bias_cost_ee", "bias_cost_landmarks", "all"]
-FEATURE_SETS: dict[str, tuple[bool, bool, bool]] = {  # name -> (components, ee, landmarks)
-    "bias_cost": (False, False, False),
-    "bias_cost_components": (True, False, False),
-    "bias_cost_ee": (False, True, False),
-    "bias_cost_landmarks": (False, False, True),
-    "all": (False, True, True),
+FeatureSetName = Literal["bias_cost", "bias_cost_components", "bias_cost_ee", "bias_cost_landmarks",
+                         "bias_cost_action_landmarks", "all"]
+FEATURE_SETS: dict[str, tuple[bool, bool, bool, bool]] = {  # name -> (components, ee, landmarks, per action)
+    "bias_cost": (False, False, False, False),
+    "bias_cost_components": (True, False, False, False),
+    "bias_cost_ee": (False, True, False, False),
+    "bias_cost_landmarks": (False, False, True, False),
+    "bias_cost_action_landmarks": (False, False, True, True),
+    "all": (False, True, True, False),
 }
+
 
 
 def check_feature_set(name: str) -> FeatureSetName:
     if name not in FEATURE_SETS:
         raise ValueError(f"unknown feature set {name!r}; known: {sorted(FEATURE_SETS)}")
     return name  # type: ignore[return-value]
+
+
+def uses_landmarks(feature_set: str) -> bool:
+    return FEATURE_SETS[check_feature_set(feature_set)][2]
 
 
 def cloud_key(cloud_n3: np.ndarray) -> str:
@@ -186,7 +198,7 @@ class FeatureExtractor:
     ) -> None:
         self.library = library
         self.feature_set = check_feature_set(feature_set)
-        self.use_components, self.use_ee, self.use_landmarks = FEATURE_SETS[self.feature_set]
+        self.use_components, self.use_ee, self.use_landmarks, self.use_action_landmarks = FEATURE_SETS[self.feature_set]
         if self.use_landmarks and landmarks is None:
             raise ValueError(f"feature set {feature_set!r} needs landmarks (see sample_landmarks)")
         self.landmarks = landmarks if self.use_landmarks else None
@@ -227,6 +239,8 @@ class FeatureExtractor:
             names.append("ee")
         if self.landmarks is not None:
             names.extend(f"landmark[{k}]" for k in range(len(self.landmarks)))
+            if self.use_action_landmarks:
+                names.extend(f"landmark[{k}|{n}]" for n in self.library.names for k in range(len(self.landmarks)))
         return tuple(names)
 
     @property
@@ -302,6 +316,8 @@ class FeatureExtractor:
             blocks.append(an.ee_a[:, None])
         if an.landmark_k is not None:
             blocks.append(np.broadcast_to(an.landmark_k, (n_a, len(an.landmark_k))))
+            if self.use_action_landmarks:
+                blocks.append(np.kron(np.eye(n_a), an.landmark_k[None, :]))
         phi_am = np.concatenate(blocks, axis=1)
         if phi_am.shape != (n_a, self.n_features):
             raise AssertionError(f"feature layout mismatch: {phi_am.shape} vs ({n_a}, {self.n_features})")
@@ -323,4 +339,4 @@ class FeatureExtractor:
 
 
 __all__ = ["FEATURE_SETS", "FeatureExtractor", "FeatureSetName", "Landmarks", "MarginParams", "StateAnalysis",
-           "check_feature_set", "cloud_key", "sample_landmarks"]
+           "check_feature_set", "cloud_key", "sample_landmarks", "uses_landmarks"]

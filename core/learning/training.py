@@ -28,7 +28,7 @@ from typing import Any, Literal
 import numpy as np
 
 from core.demos.library import DemoLibrary
-from core.learning.features import FeatureExtractor, check_feature_set, sample_landmarks
+from core.learning.features import FeatureExtractor, check_feature_set, sample_landmarks, uses_landmarks
 from core.learning.labels import LabelledStep, LabelSet
 from core.learning.mmqe import FailureState, LabelledExecution, LabelledState, MMQEParams
 from core.learning.qmodel import QModel, fit_mmqe
@@ -55,7 +55,7 @@ def make_extractor(library: DemoLibrary, labels: LabelSet, config: TrainConfig, 
                    parallel: bool = True) -> FeatureExtractor:
     """The extractor for ``config.feature_set``; landmarks sampled from ``labels``' clouds."""
     landmarks = None
-    if config.feature_set in ("bias_cost_landmarks", "all"):
+    if uses_landmarks(config.feature_set):
         clouds, names = [], []
         for r in labels.runs:
             for i, s in enumerate(r.steps):

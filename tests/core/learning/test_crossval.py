@@ -61,5 +61,29 @@ def test_every_held_out_step_is_scored_once(tiny_library: DemoLibrary) -> None: 
     assert cv.model.n == cv.nearest_neighbour.n == 6
     # Nearest neighbour's pick is the rank-0 candidate (names[0]): it agrees where that was the label.
     assert cv.nearest_neighbour.counts() == (6, 2, 6, 0, 0)
-    with pytest.raises(ValueError, match="landmarks"):
-        cross_validate(tiny_library, LabelSet(runs), TrainConfig(feature_set="bias_cost_landmarks"), goal="overhand")
+
+
+@pytest.mark.parametrize("feature_set", ["bias_cost_landmarks", "bias_cost_action_landmarks"])
+def test_landmarks_come_from_the_training_folds_only(tiny_library: DemoLibrary, feature_set: str,  # noqa: F811
+                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    import core.learning.crossval as crossval
+
+    names = tiny_library.names
+    runs = tuple(
+        LabelledRun(execution_id=i, task="overhand", seed=i,
+                    steps=(_step(tiny_library, i % 3, names[i % 3], 0.01 * i),))
+        for i in range(6)
+    )
+    drawn_from: list[set[int]] = []
+    real = crossval.make_extractor
+
+    def spy(library, labels, config):  # type: ignore[no-untyped-def]
+        drawn_from.append({r.execution_id for r in labels.runs})
+        return real(library, labels, config)
+
+    monkeypatch.setattr(crossval, "make_extractor", spy)
+    config = TrainConfig(feature_set=feature_set, n_landmarks=3)
+    cv = cross_validate(tiny_library, LabelSet(runs), config, goal="overhand", folds=3)
+    assert cv.model.n == 6
+    fold_r = fold_of_runs(6, 3, seed=0)
+    assert drawn_from == [{i for i in range(6) if fold_r[i] != k} for k in range(3)]

@@ -13,11 +13,13 @@ from tests.core.tiny_library import shifted, start_of, tiny_library  # noqa: F40
 
 
 @pytest.mark.parametrize("feature_set, extra", [("bias_cost", 0), ("bias_cost_components", 4), ("bias_cost_ee", 1),
-                                                ("bias_cost_landmarks", 3), ("all", 4)])
+                                                ("bias_cost_landmarks", 3), ("all", 4),
+                                                ("bias_cost_action_landmarks", 3 + 4 * 3)])
 def test_feature_shapes(tiny_library: DemoLibrary, feature_set: str, extra: int) -> None:  # noqa: F811
     lm = sample_landmarks(tiny_library.clouds, k=3, seed=0)
     ex = FeatureExtractor(tiny_library, feature_set, landmarks=lm)
     a = len(tiny_library)
+    assert a == 4  # the per-action block's width above is a * k
     cloud = observe(start_of(tiny_library, 1), MDPParams())
     phi = ex.state_features(cloud)
     assert phi.shape == (a, 2 * a + 1 + extra) == (a, ex.n_features)
@@ -30,6 +32,12 @@ def test_feature_shapes(tiny_library: DemoLibrary, feature_set: str, extra: int)
         land = phi[:, -3:]
         np.testing.assert_allclose(land.sum(axis=1), 1.0)
         assert np.all(land == land[0])  # identical across actions
+    if feature_set == "bias_cost_action_landmarks":  # the shared landmarks, then each action's own copy
+        shared, own = phi[:, 2 * a + 1: 2 * a + 4], phi[:, 2 * a + 4:].reshape(a, a, 3)
+        for i in range(a):
+            np.testing.assert_array_equal(own[i, i], shared[i])
+            assert np.count_nonzero(np.delete(own[i], i, axis=0)) == 0
+        assert ex.feature_names[2 * a + 4] == f"landmark[0|{tiny_library.names[0]}]"
     if feature_set == "bias_cost_components":  # the cost's four terms, which add up to it
         comp = phi[:, 2 * a + 1:]
         assert ex.feature_names[2 * a + 1:] == tuple(f"component[{c}]" for c in COMPONENT_NAMES)
