@@ -1,4 +1,5 @@
-"""``knotlab library build|info``: generate a demonstration library from a seed; describe a file."""
+"""``knotlab library build|info|replay-rates``: generate a demonstration library from a seed; describe a
+file; measure how reliably each of its segments does its step (``core.learning.replay_rates``)."""
 
 from __future__ import annotations
 
@@ -25,6 +26,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     info = sub.add_parser("info", help="segments per step, sizes and provenance of a library file")
     info.add_argument("file", type=Path)
     info.set_defaults(func=_info)
+    rates = sub.add_parser("replay-rates", help="replay every segment on perturbed copies of its start "
+                                                "(the bias_cost_replay feature's input)")
+    rates.add_argument("--task", required=True, choices=["overhand", "figure_eight"])
+    rates.add_argument("--library", help="library HDF5 (default: the task's shipped one)")
+    rates.add_argument("--copies", type=int, default=8, help="perturbed copies per segment (default 8)")
+    rates.add_argument("--seed", type=int, default=0)
+    rates.add_argument("--out", type=Path, required=True,
+                       help="JSON (the shipped file the features read: core/data/<task>_replay_rates.json)")
+    rates.add_argument("--workers", type=int, default=2)
+    common.add_executor_options(rates)
+    rates.set_defaults(func=_replay_rates)
 
 
 def _build(args: argparse.Namespace) -> int:
@@ -76,4 +88,31 @@ def _info(args: argparse.Namespace) -> int:
     if "demo_attempts" in gen:
         print(f"  generated from {gen['demo_attempts']} demonstration attempts, "
               f"{gen.get('recovery_attempts', 0)} recovery attempts")
+    return 0
+
+
+def _replay_rates(args: argparse.Namespace) -> int:
+    from core.learning.replay_rates import measure_replay_rates, write_replay_rates
+
+    if args.copies < 1:
+        raise CliError("--copies must be >= 1")
+    if not args.out.parent.is_dir():
+        raise CliError(f"output directory {args.out.parent} does not exist")
+    library_path = common.library_path(args)
+    t0 = time.perf_counter()
+    with common.open_executor(args) as executor:
+        bar = common.progress_bar(0, f"replays {args.task}", "replay")
+
+        def progress(done: int, total: int) -> None:
+            bar.total = total
+            bar.update(done - bar.n)
+
+        rates = measure_replay_rates(args.task, library_path, copies=args.copies, seed=args.seed,
+                                     executor=executor, progress=progress)
+        bar.close()
+    write_replay_rates(rates, args.out)
+    done = sum(c[0] for c in rates.counts.values())
+    replays = sum(c[1] for c in rates.counts.values())
+    print(f"wrote {args.out}: {len(rates.counts)} segments x {args.copies} copies; {done} of {replays} replays "
+          f"did their step ({time.perf_counter() - t0:.0f} s)")
     return 0

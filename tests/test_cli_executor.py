@@ -17,12 +17,13 @@ COMMANDS = [
     ["tune", "--task", "overhand"],
     ["label", "--task", "overhand", "--auto", "--n", "1"],
     ["library", "build", "--task", "overhand", "--seed", "1", "--out", "x.h5"],
+    ["library", "replay-rates", "--task", "overhand", "--out", "x.json"],
     ["report"],
     ["study"],
 ]
 
 
-@pytest.mark.parametrize("command", COMMANDS, ids=lambda c: c[0] if c[0] != "library" else "library-build")
+@pytest.mark.parametrize("command", COMMANDS, ids=lambda c: c[0] if c[0] != "library" else f"library-{c[1]}")
 def test_every_simulating_command_takes_the_executor_options(command: list[str]) -> None:
     args = build_parser().parse_args(command)
     assert (args.executor, args.ray_address) == ("local", None)  # the default: the local pool of --workers

@@ -270,3 +270,14 @@ def test_committed_figure_eight_labels_are_what_the_search_teacher_makes(
               "--model", str(model), "--out", str(results / "labels.h5")]
     assert main(search) == 0
     assert "all 80 executions are labelled already" in capsys.readouterr().out
+
+
+def test_replay_rates_refuse_bad_options(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = str(tmp_path / "r.json")
+    assert main(["library", "replay-rates", "--task", "overhand", "--copies", "0", "--out", out]) == 2
+    assert "--copies must be >= 1" in capsys.readouterr().err
+    assert main(["library", "replay-rates", "--task", "overhand", "--out", str(tmp_path / "no" / "r.json")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert main(["library", "replay-rates", "--task", "overhand", "--library", str(tmp_path / "x.h5"),
+                 "--out", out]) == 2
+    assert "no library file" in capsys.readouterr().err

@@ -16,6 +16,9 @@ Features, concatenated in this order (``FeatureExtractor.feature_names`` names e
   warped *first* closing position of the demo trajectory to the nearest point of the state's cloud;
   a gripper that never closes contributes 0. First closing, as docs/design.md §6/§7 and the paper ("at the
   first time the gripper closes"); the authors' code used the last one.
+- ``replay`` (1, feature set ``bias_cost_replay``): the action's replay rate, the share of perturbed
+  copies of its own start from which its transfer does its step (``core.learning.replay_rates``): a
+  reliability known for every action, where labels cover few.
 - ``landmark[k]`` (K, feature sets ``*_landmarks``): ``exp(-r(s, l_k) / bandwidth)`` for the cheap
   registration cost of landmark cloud l_k onto the state's cloud, normalised to sum 1, identical for
   every action (it cancels in margins but not in Bellman and failure constraints across states).
@@ -51,16 +54,17 @@ from core.registration.registrar import CHEAP, COMPONENT_NAMES, BatchRegistrar, 
 from core.registration.transfer import closing_positions
 
 FeatureSetName = Literal["bias_cost", "bias_cost_components", "bias_cost_ee", "bias_cost_landmarks",
-                         "bias_cost_action_landmarks", "all"]
-FEATURE_SETS: dict[str, tuple[bool, bool, bool, bool]] = {  # name -> (components, ee, landmarks, per action)
-    "bias_cost": (False, False, False, False),
-    "bias_cost_components": (True, False, False, False),
-    "bias_cost_ee": (False, True, False, False),
-    "bias_cost_landmarks": (False, False, True, False),
-    "bias_cost_action_landmarks": (False, False, True, True),
-    "all": (False, True, True, False),
+                         "bias_cost_action_landmarks", "bias_cost_replay", "all"]
+Block = Literal["components", "ee", "landmarks", "action_landmarks", "replay"]
+FEATURE_SETS: dict[str, frozenset[Block]] = {  # name -> the blocks after bias and cost
+    "bias_cost": frozenset(),
+    "bias_cost_components": frozenset({"components"}),
+    "bias_cost_ee": frozenset({"ee"}),
+    "bias_cost_landmarks": frozenset({"landmarks"}),
+    "bias_cost_action_landmarks": frozenset({"landmarks", "action_landmarks"}),
+    "bias_cost_replay": frozenset({"replay"}),
+    "all": frozenset({"ee", "landmarks"}),
 }
-
 
 
 def check_feature_set(name: str) -> FeatureSetName:
@@ -70,7 +74,11 @@ def check_feature_set(name: str) -> FeatureSetName:
 
 
 def uses_landmarks(feature_set: str) -> bool:
-    return FEATURE_SETS[check_feature_set(feature_set)][2]
+    return "landmarks" in FEATURE_SETS[check_feature_set(feature_set)]
+
+
+def uses_replay_rates(feature_set: str) -> bool:
+    return "replay" in FEATURE_SETS[check_feature_set(feature_set)]
 
 
 def cloud_key(cloud_n3: np.ndarray) -> str:
@@ -181,7 +189,8 @@ class StateAnalysis:
 class FeatureExtractor:
     """phi(s, a) for all actions of ``library`` from a state's cloud; see the module docstring.
 
-    ``feature_set``: one of ``FEATURE_SETS``; landmark sets need ``landmarks``. ``cache_size``:
+    ``feature_set``: one of ``FEATURE_SETS``; landmark sets need ``landmarks``, ``bias_cost_replay`` the
+    actions' ``replay_rate_a`` (A,) (``core.learning.replay_rates``). ``cache_size``:
     states whose analysis is kept (LRU). ``parallel``: numba threads in the batch registration.
     """
 
@@ -191,6 +200,7 @@ class FeatureExtractor:
         feature_set: str,
         *,
         landmarks: Landmarks | None = None,
+        replay_rate_a: Sequence[float] | np.ndarray | None = None,
         registration: RegistrationParams = CHEAP,
         margin: MarginParams = MarginParams(),  # noqa: B008 (frozen)
         cache_size: int = 512,
@@ -198,10 +208,19 @@ class FeatureExtractor:
     ) -> None:
         self.library = library
         self.feature_set = check_feature_set(feature_set)
-        self.use_components, self.use_ee, self.use_landmarks, self.use_action_landmarks = FEATURE_SETS[self.feature_set]
-        if self.use_landmarks and landmarks is None:
+        blocks = FEATURE_SETS[self.feature_set]
+        self.use_components, self.use_ee = "components" in blocks, "ee" in blocks
+        self.use_action_landmarks = "action_landmarks" in blocks
+        if "landmarks" in blocks and landmarks is None:
             raise ValueError(f"feature set {feature_set!r} needs landmarks (see sample_landmarks)")
-        self.landmarks = landmarks if self.use_landmarks else None
+        self.landmarks = landmarks if "landmarks" in blocks else None
+        if "replay" in blocks and replay_rate_a is None:
+            raise ValueError(f"feature set {feature_set!r} needs replay rates (core.learning.replay_rates)")
+        self.replay_rate_a = None
+        if "replay" in blocks and replay_rate_a is not None:
+            self.replay_rate_a = np.asarray(replay_rate_a, dtype=np.float64)
+            if self.replay_rate_a.shape != (len(library),) or not np.all(np.isfinite(self.replay_rate_a)):
+                raise ValueError(f"replay rates must be {len(library)} finite numbers, one per action")
         self.registration = registration
         self.margin_params = margin
         self._registrar = BatchRegistrar(library.clouds, params=registration, parallel=parallel)
@@ -237,6 +256,8 @@ class FeatureExtractor:
             names.extend(f"component[{c}]" for c in COMPONENT_NAMES)
         if self.use_ee:
             names.append("ee")
+        if self.replay_rate_a is not None:
+            names.append("replay")
         if self.landmarks is not None:
             names.extend(f"landmark[{k}]" for k in range(len(self.landmarks)))
             if self.use_action_landmarks:
@@ -255,7 +276,8 @@ class FeatureExtractor:
         """JSON-able description from which ``from_spec`` rebuilds this extractor (with the library)."""
         return {"feature_set": self.feature_set, "library_task": self.library.task,
                 "library_names": list(self.library.names),
-                "landmarks": None if self.landmarks is None else self.landmarks.to_dict()}
+                "landmarks": None if self.landmarks is None else self.landmarks.to_dict(),
+                "replay_rates": None if self.replay_rate_a is None else self.replay_rate_a.tolist()}
 
     @classmethod
     def from_spec(cls, library: DemoLibrary, spec: dict[str, Any], *, parallel: bool = True) -> FeatureExtractor:
@@ -264,7 +286,7 @@ class FeatureExtractor:
             raise ValueError("the model was trained on a different library (segment names differ)")
         lm = spec.get("landmarks")
         return cls(library, spec["feature_set"], landmarks=None if lm is None else Landmarks.from_dict(lm),
-                   parallel=parallel)
+                   replay_rate_a=spec.get("replay_rates"), parallel=parallel)
 
     # -- per state
 
@@ -314,6 +336,8 @@ class FeatureExtractor:
             blocks.append(an.components_a4)
         if self.use_ee:
             blocks.append(an.ee_a[:, None])
+        if self.replay_rate_a is not None:
+            blocks.append(self.replay_rate_a[:, None])
         if an.landmark_k is not None:
             blocks.append(np.broadcast_to(an.landmark_k, (n_a, len(an.landmark_k))))
             if self.use_action_landmarks:
@@ -339,4 +363,4 @@ class FeatureExtractor:
 
 
 __all__ = ["FEATURE_SETS", "FeatureExtractor", "FeatureSetName", "Landmarks", "MarginParams", "StateAnalysis",
-           "check_feature_set", "cloud_key", "sample_landmarks", "uses_landmarks"]
+           "check_feature_set", "cloud_key", "sample_landmarks", "uses_landmarks", "uses_replay_rates"]

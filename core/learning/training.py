@@ -28,7 +28,13 @@ from typing import Any, Literal
 import numpy as np
 
 from core.demos.library import DemoLibrary
-from core.learning.features import FeatureExtractor, check_feature_set, sample_landmarks, uses_landmarks
+from core.learning.features import (
+    FeatureExtractor,
+    check_feature_set,
+    sample_landmarks,
+    uses_landmarks,
+    uses_replay_rates,
+)
 from core.learning.labels import LabelledStep, LabelSet
 from core.learning.mmqe import FailureState, LabelledExecution, LabelledState, MMQEParams
 from core.learning.qmodel import QModel, fit_mmqe
@@ -53,7 +59,8 @@ class TrainConfig:
 
 def make_extractor(library: DemoLibrary, labels: LabelSet, config: TrainConfig, *,
                    parallel: bool = True) -> FeatureExtractor:
-    """The extractor for ``config.feature_set``; landmarks sampled from ``labels``' clouds."""
+    """The extractor for ``config.feature_set``; landmarks sampled from ``labels``' clouds, replay rates
+    the task's shipped ones (``core/data/<task>_replay_rates.json``)."""
     landmarks = None
     if uses_landmarks(config.feature_set):
         clouds, names = [], []
@@ -65,7 +72,13 @@ def make_extractor(library: DemoLibrary, labels: LabelSet, config: TrainConfig, 
             clouds.append(f.cloud_n3)
             names.append(f"failure{k}")
         landmarks = sample_landmarks(clouds, k=config.n_landmarks, seed=config.landmark_seed, source=names)
-    return FeatureExtractor(library, config.feature_set, landmarks=landmarks, parallel=parallel)
+    replay_rate_a = None
+    if uses_replay_rates(config.feature_set):
+        from core.learning.replay_rates import shipped_replay_rates
+
+        replay_rate_a = shipped_replay_rates(library.task).rates_for(library)
+    return FeatureExtractor(library, config.feature_set, landmarks=landmarks, replay_rate_a=replay_rate_a,
+                            parallel=parallel)
 
 
 def judged_margins(step: LabelledStep, margin_a: np.ndarray, extractor: FeatureExtractor, *,

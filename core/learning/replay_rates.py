@@ -1,0 +1,134 @@
+"""How often each library action does its step when transferred onto perturbed copies of its own start.
+
+Index letters: a = action (library segment), c = perturbed copy.
+
+For segment a and copy c (generator ``np.random.default_rng([seed, a, c])``), the segment's recorded
+start is perturbed by the benchmark protocol (``core.benchmark.tasks.perturb``, keeping its crossing
+count, as the library's recoveries are drawn) and the segment is transferred onto it
+(``core.benchmark.mdp.Transition``, the task's episode settings). The replay *succeeds* when it ends
+without failure and the rope meets the condition the teacher's step is meant to reach
+(``KnotScript.check``: for the last step, the goal knot). ``rate[a]`` = successes / replays; copies
+for which no perturbation was found are not replays.
+
+The rates are a property of the library, not of any label or benchmark state: the ``bias_cost_replay``
+feature set gives them to MMQE as one shared column, so that one weight learnt from all labels says how
+much a reliable action is worth, where the action biases each learn from the few labels of one action
+(issue 22; docs/design.md §7). Shipped per task as ``core/data/<task>_replay_rates.json``, made by
+``knotlab library replay-rates``.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from core.demos.library import DemoLibrary
+from core.parallel.executor import Executor
+
+FORMAT = "knotlab-replay-rates"
+
+
+@dataclass(frozen=True)
+class ReplayRates:
+    """Per segment name, (successes, replays); and how they were made."""
+
+    task: str
+    counts: dict[str, tuple[int, int]]
+    copies: int
+    seed: int
+    provenance: dict[str, Any]
+
+    def rates_for(self, library: DemoLibrary) -> np.ndarray:
+        """rate_a (A,) in the library's action order; ValueError if a segment has no entry."""
+        missing = [n for n in library.names if n not in self.counts]
+        if missing:
+            raise ValueError(f"replay rates of task {self.task!r} lack {len(missing)} segments of the library "
+                             f"(e.g. {missing[0]}): made for another library")
+        return np.array([self.counts[n][0] / self.counts[n][1] if self.counts[n][1] else 0.0
+                         for n in library.names])
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"format": FORMAT, "task": self.task, "copies": self.copies, "seed": self.seed,
+                "provenance": self.provenance, "counts": {n: list(c) for n, c in self.counts.items()}}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ReplayRates:
+        if d.get("format") != FORMAT:
+            raise ValueError(f"not a replay-rates file (format {d.get('format')!r}, expected {FORMAT!r})")
+        return cls(d["task"], {n: (int(c[0]), int(c[1])) for n, c in d["counts"].items()}, int(d["copies"]),
+                   int(d["seed"]), dict(d.get("provenance", {})))
+
+
+def write_replay_rates(rates: ReplayRates, path: str | Path) -> None:
+    Path(path).write_text(json.dumps(rates.to_dict(), indent=1) + "\n")
+
+
+def read_replay_rates(path: str | Path) -> ReplayRates:
+    return ReplayRates.from_dict(json.loads(Path(path).read_text()))
+
+
+def shipped_replay_rates(task: str) -> ReplayRates:
+    from core.datasets import data_path
+
+    return read_replay_rates(data_path(f"{task}_replay_rates.json"))
+
+
+@functools.lru_cache(maxsize=2)
+def _library(path: str) -> DemoLibrary:
+    from core.demos.library import read_library
+
+    return read_library(path)
+
+
+def replay_once(job: tuple[str, str, int, int, int]) -> bool | None:
+    """(task, library path, action a, copy c, seed) -> did the replay succeed; None: no perturbation."""
+    from core.benchmark.evaluate import EpisodeConfig
+    from core.benchmark.mdp import Transition
+    from core.benchmark.tasks import perturb
+    from core.sim.state import RopeState
+    from core.teacher import get_script
+
+    task, library_path, a, c, seed = job
+    seg = _library(library_path).segments[a]
+    config = EpisodeConfig.for_task(task)
+    with Transition(config.mdp) as transition:
+        start = RopeState.from_array(seg.rope_state_l13, link_length=config.mdp.rope.link_length)
+        try:
+            state = perturb(start, np.random.default_rng([seed, a, c]), transition.world(), keep_crossings=True)
+        except ValueError:
+            return None
+        out = transition(state, seg)
+    return out.failure is None and get_script(task).check(seg.step, out.next_state.nodes())
+
+
+def measure_replay_rates(task: str, library_path: str | Path, *, copies: int, executor: Executor, seed: int = 0,
+                         progress: Callable[[int, int], None] | None = None) -> ReplayRates:
+    """``copies`` replays of every segment of the library file, on ``executor``."""
+    from core.provenance import code_digest, cpu_level, git_revision, sha256_file
+
+    if copies < 1:
+        raise ValueError(f"copies must be >= 1, got {copies}")
+    library = _library(str(library_path))
+    jobs = [(task, str(library_path), a, c, seed) for a in range(len(library)) for c in range(copies)]
+    results: list[bool | None] = [None] * len(jobs)
+    for done, (i, ok) in enumerate(executor.map(replay_once, jobs), start=1):
+        results[i] = ok
+        if progress:
+            progress(done, len(jobs))
+    counts = {}
+    for a, name in enumerate(library.names):
+        mine = results[a * copies:(a + 1) * copies]
+        counts[name] = (sum(r is True for r in mine), sum(r is not None for r in mine))
+    provenance = {"library_sha256": sha256_file(library_path), "code_sha256": code_digest(), "cpu": cpu_level(),
+                  "git_revision": git_revision()}
+    return ReplayRates(task, counts, copies, seed, provenance)
+
+
+__all__ = ["ReplayRates", "measure_replay_rates", "read_replay_rates", "replay_once", "shipped_replay_rates",
+           "write_replay_rates"]

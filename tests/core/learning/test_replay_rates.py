@@ -1,0 +1,57 @@
+"""Replay rates of library segments (core/learning/replay_rates.py) and the feature that uses them."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from core.benchmark.mdp import MDPParams, observe
+from core.demos.library import DemoLibrary
+from core.learning.features import FeatureExtractor
+from core.learning.replay_rates import ReplayRates, measure_replay_rates, read_replay_rates, write_replay_rates
+from core.parallel.executor import make_executor
+from tests.core.tiny_library import start_of, tiny_library  # noqa: F401
+
+
+def test_every_segment_is_replayed_and_the_file_round_trips(tiny_library: DemoLibrary,  # noqa: F811
+                                                            tiny_library_path: Path, tmp_path: Path) -> None:
+    seen: list[tuple[int, int]] = []
+    with make_executor(kind="local", workers=1) as executor:
+        rates = measure_replay_rates("overhand", tiny_library_path, copies=1, executor=executor,
+                                     progress=lambda done, total: seen.append((done, total)))
+    n = len(tiny_library)
+    assert seen[-1] == (n, n)
+    assert list(rates.counts) == list(tiny_library.names)
+    assert all(replays == 1 and successes in (0, 1) for successes, replays in rates.counts.values())
+    assert len(rates.provenance["library_sha256"]) == 64
+    write_replay_rates(rates, tmp_path / "rates.json")
+    again = read_replay_rates(tmp_path / "rates.json")
+    assert again == rates
+    np.testing.assert_array_equal(again.rates_for(tiny_library), [s / r for s, r in rates.counts.values()])
+
+
+def test_rates_of_another_library_and_other_files_are_refused(tiny_library: DemoLibrary,  # noqa: F811
+                                                               tmp_path: Path) -> None:
+    names = list(tiny_library.names)
+    partial = ReplayRates("overhand", {n: (1, 2) for n in names[:-1]}, 2, 0, {})
+    with pytest.raises(ValueError, match="lack 1 segments"):
+        partial.rates_for(tiny_library)
+    (tmp_path / "other.json").write_text('{"format": "knotlab-labels"}')
+    with pytest.raises(ValueError, match="not a replay-rates file"):
+        read_replay_rates(tmp_path / "other.json")
+
+
+def test_the_replay_feature_is_the_action_rate(tiny_library: DemoLibrary) -> None:  # noqa: F811
+    rate_a = np.linspace(0.0, 1.0, len(tiny_library))
+    ex = FeatureExtractor(tiny_library, "bias_cost_replay", replay_rate_a=rate_a)
+    phi = ex.state_features(observe(start_of(tiny_library, 0), MDPParams()))
+    assert ex.feature_names[-1] == "replay"
+    np.testing.assert_array_equal(phi[:, -1], rate_a)
+    again = FeatureExtractor.from_spec(tiny_library, ex.spec())
+    np.testing.assert_array_equal(again.replay_rate_a, rate_a)
+    with pytest.raises(ValueError, match="replay rates"):
+        FeatureExtractor(tiny_library, "bias_cost_replay")
+    with pytest.raises(ValueError, match="one per action"):
+        FeatureExtractor(tiny_library, "bias_cost_replay", replay_rate_a=rate_a[:-1])
