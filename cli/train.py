@@ -16,7 +16,9 @@ def train_model_file(task: str, library_path: str, labels_path: Path, feature_se
                      margins: str = "trajectory") -> Path:
     """Fit on the labels of ``task`` in ``labels_path`` (``subset``: of their executions) and save to ``out``."""
     from core.demos.library import read_library
+    from core.learning.features import uses_replay_rates
     from core.learning.labels import read_labels
+    from core.learning.replay_rates import shipped_replay_rates
     from core.learning.training import TrainConfig, train_model
     from core.provenance import sha256_file
 
@@ -32,6 +34,12 @@ def train_model_file(task: str, library_path: str, labels_path: Path, feature_se
         config = TrainConfig(feature_set=feature_set, C=C, D=D, margins=margins)  # type: ignore[arg-type]
     except ValueError as error:
         raise CliError(str(error)) from None
+    if uses_replay_rates(feature_set):
+        try:
+            shipped_replay_rates(task).rates_for(library)
+        except (FileNotFoundError, ValueError) as error:
+            raise CliError(f"{feature_set} needs the library's replay rates ({error}); make them with `knotlab "
+                           f"library replay-rates --task {task} --out core/data/{task}_replay_rates.json`") from None
     n_states = labels.n_steps + len(labels.all_failures)
     bar = None if quiet else common.progress_bar(n_states, f"features {feature_set}", "state")
     last = [0]
@@ -84,7 +92,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     common.add_options(p)
     p.add_argument("--features", default="bias_cost",
                    help="bias_cost, bias_cost_components, bias_cost_ee, bias_cost_landmarks, "
-                        "bias_cost_action_landmarks (landmarks per action), all")
+                        "bias_cost_action_landmarks (landmarks per action), bias_cost_replay (the library's replay rates), all")
     p.add_argument("--C", type=float, default=100.0)
     p.add_argument("--D", type=float, default=1.0)
     p.add_argument("--labels", help="labels HDF5 (default runs/<task>/labels.h5)")

@@ -281,3 +281,13 @@ def test_replay_rates_refuse_bad_options(tmp_path: Path, capsys: pytest.CaptureF
     assert main(["library", "replay-rates", "--task", "overhand", "--library", str(tmp_path / "x.h5"),
                  "--out", out]) == 2
     assert "no library file" in capsys.readouterr().err
+
+
+def test_training_on_replay_rates_of_another_library_is_refused(tiny_library_path: Path, tmp_path: Path,
+                                                                capsys: pytest.CaptureFixture[str]) -> None:
+    labels = Path(__file__).resolve().parents[1] / "docs/results/overhand/labels.h5"
+    code = main(["train", "--task", "overhand", "--library", str(tiny_library_path), "--features", "bias_cost_replay",
+                 "--labels", str(labels), "--out", str(tmp_path / "m.json")])
+    assert code == 2
+    assert "bias_cost_replay needs the library's replay rates" in capsys.readouterr().err
+    assert not (tmp_path / "m.json").exists()

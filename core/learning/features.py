@@ -214,10 +214,10 @@ class FeatureExtractor:
         if "landmarks" in blocks and landmarks is None:
             raise ValueError(f"feature set {feature_set!r} needs landmarks (see sample_landmarks)")
         self.landmarks = landmarks if "landmarks" in blocks else None
-        if "replay" in blocks and replay_rate_a is None:
-            raise ValueError(f"feature set {feature_set!r} needs replay rates (core.learning.replay_rates)")
         self.replay_rate_a = None
-        if "replay" in blocks and replay_rate_a is not None:
+        if "replay" in blocks:
+            if replay_rate_a is None:
+                raise ValueError(f"feature set {feature_set!r} needs replay rates (core.learning.replay_rates)")
             self.replay_rate_a = np.asarray(replay_rate_a, dtype=np.float64)
             if self.replay_rate_a.shape != (len(library),) or not np.all(np.isfinite(self.replay_rate_a)):
                 raise ValueError(f"replay rates must be {len(library)} finite numbers, one per action")

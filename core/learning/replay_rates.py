@@ -20,6 +20,7 @@ much a reliable action is worth, where the action biases each learn from the few
 from __future__ import annotations
 
 import functools
+import hashlib
 import json
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -34,6 +35,17 @@ from core.parallel.executor import Executor
 FORMAT = "knotlab-replay-rates"
 
 
+def library_fingerprint(library: DemoLibrary) -> str:
+    """A hash of every segment's name, start cloud and trajectory: which library the rates belong to
+    (libraries of one task share segment names)."""
+    digest = hashlib.sha256()
+    for seg in library.segments:
+        digest.update(seg.name.encode())
+        for arr in (seg.cloud_n3, seg.trajectory.l.hmat_t44, seg.trajectory.r.hmat_t44):
+            digest.update(np.ascontiguousarray(arr, dtype=np.float64).tobytes())
+    return digest.hexdigest()
+
+
 @dataclass(frozen=True)
 class ReplayRates:
     """Per segment name, (successes, replays); and how they were made."""
@@ -42,27 +54,26 @@ class ReplayRates:
     counts: dict[str, tuple[int, int]]
     copies: int
     seed: int
+    library_fingerprint: str
     provenance: dict[str, Any]
 
     def rates_for(self, library: DemoLibrary) -> np.ndarray:
-        """rate_a (A,) in the library's action order; ValueError if a segment has no entry."""
-        missing = [n for n in library.names if n not in self.counts]
-        if missing:
-            raise ValueError(f"replay rates of task {self.task!r} lack {len(missing)} segments of the library "
-                             f"(e.g. {missing[0]}): made for another library")
+        """rate_a (A,) in the library's action order; ValueError for another library."""
+        if library_fingerprint(library) != self.library_fingerprint:
+            raise ValueError(f"these replay rates of task {self.task!r} were measured on another library")
         return np.array([self.counts[n][0] / self.counts[n][1] if self.counts[n][1] else 0.0
                          for n in library.names])
 
     def to_dict(self) -> dict[str, Any]:
         return {"format": FORMAT, "task": self.task, "copies": self.copies, "seed": self.seed,
-                "provenance": self.provenance, "counts": {n: list(c) for n, c in self.counts.items()}}
+                "library_fingerprint": self.library_fingerprint, "provenance": self.provenance, "counts": {n: list(c) for n, c in self.counts.items()}}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ReplayRates:
         if d.get("format") != FORMAT:
             raise ValueError(f"not a replay-rates file (format {d.get('format')!r}, expected {FORMAT!r})")
         return cls(d["task"], {n: (int(c[0]), int(c[1])) for n, c in d["counts"].items()}, int(d["copies"]),
-                   int(d["seed"]), dict(d.get("provenance", {})))
+                   int(d["seed"]), str(d["library_fingerprint"]), dict(d.get("provenance", {})))
 
 
 def write_replay_rates(rates: ReplayRates, path: str | Path) -> None:
@@ -127,8 +138,8 @@ def measure_replay_rates(task: str, library_path: str | Path, *, copies: int, ex
         counts[name] = (sum(r is True for r in mine), sum(r is not None for r in mine))
     provenance = {"library_sha256": sha256_file(library_path), "code_sha256": code_digest(), "cpu": cpu_level(),
                   "git_revision": git_revision()}
-    return ReplayRates(task, counts, copies, seed, provenance)
+    return ReplayRates(task, counts, copies, seed, library_fingerprint(library), provenance)
 
 
-__all__ = ["ReplayRates", "measure_replay_rates", "read_replay_rates", "replay_once", "shipped_replay_rates",
+__all__ = ["ReplayRates", "library_fingerprint", "measure_replay_rates", "read_replay_rates", "replay_once", "shipped_replay_rates",
            "write_replay_rates"]

@@ -262,3 +262,18 @@ def test_info_reports_counts(task, capsys):
     assert f"{len(lib)} segments" in out
     for (kind, step), n in lib.counts_by_step().items():
         assert f"{kind:8s} step {step}: {n:4d} segments" in out
+
+
+def test_shipped_replay_rates_belong_to_the_shipped_library():
+    """The figure-eight's replay rates (the bias_cost_replay feature's input) were measured on this library."""
+    from core.learning.replay_rates import shipped_replay_rates
+    from core.provenance import sha256_file
+
+    rates = shipped_replay_rates("figure_eight")
+    lib = _library("figure_eight")
+    assert rates.task == "figure_eight"
+    assert rates.provenance["library_sha256"] == sha256_file(data_path(TASKS["figure_eight"].library_file))
+    assert list(rates.counts) == list(lib.names)
+    assert all(0 <= s <= r <= rates.copies for s, r in rates.counts.values())
+    rate_a = rates.rates_for(lib)
+    assert 0 < rate_a.mean() < 1  # some segments do their step from perturbed starts, and not all always

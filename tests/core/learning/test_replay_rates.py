@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +11,13 @@ import pytest
 from core.benchmark.mdp import MDPParams, observe
 from core.demos.library import DemoLibrary
 from core.learning.features import FeatureExtractor
-from core.learning.replay_rates import ReplayRates, measure_replay_rates, read_replay_rates, write_replay_rates
+from core.learning.replay_rates import (
+    ReplayRates,
+    library_fingerprint,
+    measure_replay_rates,
+    read_replay_rates,
+    write_replay_rates,
+)
 from core.parallel.executor import make_executor
 from tests.core.tiny_library import start_of, tiny_library  # noqa: F401
 
@@ -34,10 +41,13 @@ def test_every_segment_is_replayed_and_the_file_round_trips(tiny_library: DemoLi
 
 def test_rates_of_another_library_and_other_files_are_refused(tiny_library: DemoLibrary,  # noqa: F811
                                                                tmp_path: Path) -> None:
-    names = list(tiny_library.names)
-    partial = ReplayRates("overhand", {n: (1, 2) for n in names[:-1]}, 2, 0, {})
-    with pytest.raises(ValueError, match="lack 1 segments"):
-        partial.rates_for(tiny_library)
+    rates = ReplayRates("overhand", {n: (1, 2) for n in tiny_library.names}, 2, 0,
+                        library_fingerprint(tiny_library), {})
+    np.testing.assert_array_equal(rates.rates_for(tiny_library), 0.5)
+    other = copy.deepcopy(tiny_library)
+    other.segments[1].cloud_n3[0, 0] += 1e-3  # the same segment names, one cloud point moved
+    with pytest.raises(ValueError, match="another library"):
+        rates.rates_for(other)
     (tmp_path / "other.json").write_text('{"format": "knotlab-labels"}')
     with pytest.raises(ValueError, match="not a replay-rates file"):
         read_replay_rates(tmp_path / "other.json")
