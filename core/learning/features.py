@@ -17,8 +17,9 @@ Features, concatenated in this order (``FeatureExtractor.feature_names`` names e
   a gripper that never closes contributes 0. First closing, as docs/design.md §6/§7 and the paper ("at the
   first time the gripper closes"); the authors' code used the last one.
 - ``replay`` (1, feature set ``bias_cost_replay``): the action's replay rate, the share of perturbed
-  copies of its own start from which its transfer does its step (``core.learning.replay_rates``): a
-  reliability known for every action, where labels cover few.
+  copies of its own start from which its transfer does its step, less the mean rate of its step's
+  segments (``core.learning.replay_rates``): a reliability known for every action, where labels
+  cover few.
 - ``landmark[k]`` (K, feature sets ``*_landmarks``): ``exp(-r(s, l_k) / bandwidth)`` for the cheap
   registration cost of landmark cloud l_k onto the state's cloud, normalised to sum 1, identical for
   every action (it cancels in margins but not in Bellman and failure constraints across states).

@@ -8,7 +8,8 @@ count, as the library's recoveries are drawn) and the segment is transferred ont
 (``core.benchmark.mdp.Transition``, the task's episode settings). The replay *succeeds* when it ends
 without failure and the rope meets the condition the teacher's step is meant to reach
 (``KnotScript.check``: for the last step, the goal knot). ``rate[a]`` = successes / replays; copies
-for which no perturbation was found are not replays.
+for which no perturbation was found are not replays. The feature uses the rate centred on the mean of
+the segments of the same step (``ReplayRates.centred_for``).
 
 The rates are a property of the library, not of any label or benchmark state: the ``bias_cost_replay``
 feature set gives them to MMQE as one shared column, so that one weight learnt from all labels says how
@@ -63,6 +64,14 @@ class ReplayRates:
             raise ValueError(f"these replay rates of task {self.task!r} were measured on another library")
         return np.array([self.counts[n][0] / self.counts[n][1] if self.counts[n][1] else 0.0
                          for n in library.names])
+
+    def centred_for(self, library: DemoLibrary) -> np.ndarray:
+        """``rates_for`` minus the mean rate of the library's segments of the same step (A,): how much
+        more reliable an action is than the others that do its step. Uncentred, the feature would mostly
+        say which step is easy to replay (the figure-eight's loop steps far more often than its tighten)."""
+        rate_a = self.rates_for(library)
+        step_a = np.array([seg.step for seg in library.segments])
+        return rate_a - np.array([rate_a[step_a == step].mean() for step in step_a])
 
     def to_dict(self) -> dict[str, Any]:
         return {"format": FORMAT, "task": self.task, "copies": self.copies, "seed": self.seed,

@@ -76,7 +76,7 @@ def make_extractor(library: DemoLibrary, labels: LabelSet, config: TrainConfig, 
     if uses_replay_rates(config.feature_set):
         from core.learning.replay_rates import shipped_replay_rates
 
-        replay_rate_a = shipped_replay_rates(library.task).rates_for(library)
+        replay_rate_a = shipped_replay_rates(library.task).centred_for(library)
     return FeatureExtractor(library, config.feature_set, landmarks=landmarks, replay_rate_a=replay_rate_a,
                             parallel=parallel)
 

@@ -44,6 +44,15 @@ def test_rates_of_another_library_and_other_files_are_refused(tiny_library: Demo
     rates = ReplayRates("overhand", {n: (1, 2) for n in tiny_library.names}, 2, 0,
                         library_fingerprint(tiny_library), {})
     np.testing.assert_array_equal(rates.rates_for(tiny_library), 0.5)
+    np.testing.assert_array_equal(rates.centred_for(tiny_library), 0.0)
+    steps = [seg.step for seg in tiny_library.segments]
+    uneven = ReplayRates("overhand", {n: (k, 4) for k, n in enumerate(tiny_library.names)}, 4, 0,
+                         library_fingerprint(tiny_library), {})
+    centred = uneven.centred_for(tiny_library)
+    for step in set(steps):  # each step's segments average 0, and keep their order
+        mine = [k for k, s in enumerate(steps) if s == step]
+        assert abs(centred[mine].sum()) < 1e-12
+        assert np.all(np.diff(centred[mine]) > 0) or len(mine) == 1
     other = copy.deepcopy(tiny_library)
     other.segments[1].cloud_n3[0, 0] += 1e-3  # the same segment names, one cloud point moved
     with pytest.raises(ValueError, match="another library"):
