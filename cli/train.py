@@ -18,8 +18,7 @@ def train_model_file(task: str, library_path: str, labels_path: Path, feature_se
     from core.demos.library import read_library
     from core.learning.features import uses_replay_rates
     from core.learning.labels import read_labels
-    from core.learning.replay_rates import shipped_replay_rates
-    from core.learning.training import TrainConfig, train_model
+    from core.learning.training import TrainConfig, make_extractor, train_model
     from core.provenance import sha256_file
 
     if not labels_path.is_file():
@@ -36,8 +35,8 @@ def train_model_file(task: str, library_path: str, labels_path: Path, feature_se
         raise CliError(str(error)) from None
     if uses_replay_rates(feature_set):
         try:
-            shipped_replay_rates(task).rates_for(library)
-        except (FileNotFoundError, ValueError) as error:
+            make_extractor(library, labels, config, parallel=False)
+        except ValueError as error:
             raise CliError(f"{feature_set} needs the library's replay rates ({error}); make them with `knotlab "
                            f"library replay-rates --task {task} --out core/data/{task}_replay_rates.json`") from None
     n_states = labels.n_steps + len(labels.all_failures)
@@ -92,7 +91,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     common.add_options(p)
     p.add_argument("--features", default="bias_cost",
                    help="bias_cost, bias_cost_components, bias_cost_ee, bias_cost_landmarks, "
-                        "bias_cost_action_landmarks (landmarks per action), bias_cost_replay (the library's replay rates), all")
+                        "bias_cost_action_landmarks (landmarks per action), "
+                        "bias_cost_replay (the library's replay rates), all")
     p.add_argument("--C", type=float, default=100.0)
     p.add_argument("--D", type=float, default=1.0)
     p.add_argument("--labels", help="labels HDF5 (default runs/<task>/labels.h5)")

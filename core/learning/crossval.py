@@ -10,10 +10,11 @@ compared with what the labeler saw simulated there (the step's ``CandidateRecord
 - ``known_goal``: the pick was simulated and tied the goal knot (its loose verdict);
 - ``unseen``: the pick was not among the simulated candidates (its outcome is unknown).
 
-Nearest neighbour's pick (the rank-0 candidate: the lowest registration cost) is scored the same way,
-so each row has its baseline. Folds split executions, never steps of one execution, so no held-out
-state is a later step of a training execution. This is a cheap screen for feature sets and
-hyperparameters; the decision between them is the holdout evaluation's (``knotlab study``).
+Nearest neighbour's pick (the rank-0 candidate, or the lowest cheap registration cost where a step kept
+no candidates) is scored the same way, so each row has its baseline. Folds split executions, never
+steps of one execution, so no held-out state is a later step of a training execution. This is a cheap
+screen for feature sets and hyperparameters; the decision between them is the holdout evaluation's
+(``knotlab study``).
 """
 
 from __future__ import annotations
@@ -127,9 +128,9 @@ def cross_validate(library: DemoLibrary, labels: LabelSet, config: TrainConfig, 
                 cost_a = state.phi_am[:, cost_column]
                 pick = library.names[pick_among_cheapest(fitted.q_values(state.phi_am), cost_a, among)]
                 model_counts = model_counts.add(score_pick(step, pick, goal=goal))
-                nn_pick = nearest_neighbour_pick(step)
-                if nn_pick is not None:
-                    nn_counts = nn_counts.add(score_pick(step, nn_pick, goal=goal))
+                # a step without candidates (the search teacher's): the lowest cost, as nearest neighbour
+                nn_pick = nearest_neighbour_pick(step) or library.names[int(np.argmin(cost_a))]
+                nn_counts = nn_counts.add(score_pick(step, nn_pick, goal=goal))
         if progress:
             progress(k + 1, folds)
     return CrossValidation(model=model_counts, nearest_neighbour=nn_counts, folds=folds)

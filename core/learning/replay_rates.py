@@ -75,7 +75,8 @@ class ReplayRates:
 
     def to_dict(self) -> dict[str, Any]:
         return {"format": FORMAT, "task": self.task, "copies": self.copies, "seed": self.seed,
-                "library_fingerprint": self.library_fingerprint, "provenance": self.provenance, "counts": {n: list(c) for n, c in self.counts.items()}}
+                "library_fingerprint": self.library_fingerprint, "provenance": self.provenance,
+                "counts": {n: list(c) for n, c in self.counts.items()}}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ReplayRates:
@@ -150,5 +151,5 @@ def measure_replay_rates(task: str, library_path: str | Path, *, copies: int, ex
     return ReplayRates(task, counts, copies, seed, library_fingerprint(library), provenance)
 
 
-__all__ = ["ReplayRates", "library_fingerprint", "measure_replay_rates", "read_replay_rates", "replay_once", "shipped_replay_rates",
-           "write_replay_rates"]
+__all__ = ["ReplayRates", "library_fingerprint", "measure_replay_rates", "read_replay_rates", "replay_once",
+           "shipped_replay_rates", "write_replay_rates"]
