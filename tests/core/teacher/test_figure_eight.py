@@ -145,8 +145,9 @@ def _assert_tied(run: ScriptRun) -> None:
 # AVX-512 machine that built the library and fails its wrap check on an AVX2 EPYC, and single perturbed
 # starts flip between CPUs the same way (issue 17's open part: a robust wrap, then a rebuilt library).
 # What holds on every CPU is its rate: 61 of 100 drawn starts with sampled parameters on the machine
-# that built the library, 35 of 50 perturbed copies of shipped demonstration starts on the EPYC
-# (benchmarks/teacher_success.py, benchmarks/teacher_robustness.py). At a rate of 0.6, fewer than 3 of
+# that built the library (benchmarks/teacher_success.py); 192 of 230 copies, moved 0.2 mm per node, of
+# the straight rope and the 22 shipped demonstration starts on an x86-64-v4 EPYC
+# (benchmarks/teacher_robustness.py, docs/results/README.md). At a rate of 0.6, fewer than 3 of
 # 10 happens once in 80 runs; a broken teacher ties none.
 DRAWN_STARTS = 10
 MIN_TIED = 3
