@@ -30,7 +30,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                                                 "(the bias_cost_replay feature's input)")
     rates.add_argument("--task", required=True, choices=["overhand", "figure_eight"])
     rates.add_argument("--library", help="library HDF5 (default: the task's shipped one)")
-    rates.add_argument("--copies", type=int, default=8, help="perturbed copies per segment (default 8)")
+    rates.add_argument("--copies", type=int, default=10, help="perturbed copies per segment (default 10)")
     rates.add_argument("--seed", type=int, default=0)
     rates.add_argument("--out", type=Path, required=True,
                        help="JSON (the shipped file the features read: core/data/<task>_replay_rates.json)")
