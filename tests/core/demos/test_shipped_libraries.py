@@ -264,15 +264,16 @@ def test_info_reports_counts(task, capsys):
         assert f"{kind:8s} step {step}: {n:4d} segments" in out
 
 
-def test_shipped_replay_rates_belong_to_the_shipped_library():
-    """The figure-eight's replay rates (the bias_cost_replay feature's input) were measured on this library."""
+@pytest.mark.parametrize("task", SHIPPED)
+def test_shipped_replay_rates_belong_to_the_shipped_library(task):
+    """The replay rates (the bias_cost_replay feature's input) were measured on the shipped library."""
     from core.learning.replay_rates import shipped_replay_rates
     from core.provenance import sha256_file
 
-    rates = shipped_replay_rates("figure_eight")
-    lib = _library("figure_eight")
-    assert rates.task == "figure_eight"
-    assert rates.provenance["library_sha256"] == sha256_file(data_path(TASKS["figure_eight"].library_file))
+    rates = shipped_replay_rates(task)
+    lib = _library(task)
+    assert rates.task == task
+    assert rates.provenance["library_sha256"] == sha256_file(data_path(TASKS[task].library_file))
     assert list(rates.counts) == list(lib.names)
     assert all(0 <= s <= r <= rates.copies for s, r in rates.counts.values())
     rate_a = rates.rates_for(lib)
