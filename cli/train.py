@@ -16,9 +16,9 @@ def train_model_file(task: str, library_path: str, labels_path: Path, feature_se
                      margins: str = "trajectory") -> Path:
     """Fit on the labels of ``task`` in ``labels_path`` (``subset``: of their executions) and save to ``out``."""
     from core.demos.library import read_library
-    from core.learning.features import uses_replay_rates
     from core.learning.labels import read_labels
-    from core.learning.training import TrainConfig, make_extractor, train_model
+    from core.learning.replay_rates import ReplayRatesUnavailable
+    from core.learning.training import TrainConfig, train_model
     from core.provenance import sha256_file
 
     if not labels_path.is_file():
@@ -33,12 +33,6 @@ def train_model_file(task: str, library_path: str, labels_path: Path, feature_se
         config = TrainConfig(feature_set=feature_set, C=C, D=D, margins=margins)  # type: ignore[arg-type]
     except ValueError as error:
         raise CliError(str(error)) from None
-    if uses_replay_rates(feature_set):
-        try:
-            make_extractor(library, labels, config, parallel=False)
-        except ValueError as error:
-            raise CliError(f"{feature_set} needs the library's replay rates ({error}); make them with `knotlab "
-                           f"library replay-rates --task {task} --out core/data/{task}_replay_rates.json`") from None
     n_states = labels.n_steps + len(labels.all_failures)
     bar = None if quiet else common.progress_bar(n_states, f"features {feature_set}", "state")
     last = [0]
@@ -54,6 +48,9 @@ def train_model_file(task: str, library_path: str, labels_path: Path, feature_se
                             provenance={"labels": str(labels_path), "labels_sha256": sha256_file(labels_path),
                                         "library": library_path, "library_sha256": sha256_file(library_path),
                                         "subset": subset})
+    except ReplayRatesUnavailable as error:
+        raise CliError(f"{feature_set} needs the library's replay rates ({error}); make them with `knotlab "
+                       f"library replay-rates --task {task} --out core/data/{task}_replay_rates.json`") from None
     finally:
         if bar is not None:
             bar.close()

@@ -36,6 +36,10 @@ from core.parallel.executor import Executor
 FORMAT = "knotlab-replay-rates"
 
 
+class ReplayRatesUnavailable(ValueError):
+    """No replay rates for this library: none shipped for its task, or measured on another library."""
+
+
 def library_fingerprint(library: DemoLibrary) -> str:
     """A hash of every segment's name, start cloud and trajectory: which library the rates belong to
     (libraries of one task share segment names)."""
@@ -59,9 +63,9 @@ class ReplayRates:
     provenance: dict[str, Any]
 
     def rates_for(self, library: DemoLibrary) -> np.ndarray:
-        """rate_a (A,) in the library's action order; ValueError for another library."""
+        """rate_a (A,) in the library's action order; ``ReplayRatesUnavailable`` for another library."""
         if library_fingerprint(library) != self.library_fingerprint:
-            raise ValueError(f"these replay rates of task {self.task!r} were measured on another library")
+            raise ReplayRatesUnavailable(f"these replay rates of task {self.task!r} were measured on another library")
         return np.array([self.counts[n][0] / self.counts[n][1] if self.counts[n][1] else 0.0
                          for n in library.names])
 
@@ -97,7 +101,11 @@ def read_replay_rates(path: str | Path) -> ReplayRates:
 def shipped_replay_rates(task: str) -> ReplayRates:
     from core.datasets import data_path
 
-    return read_replay_rates(data_path(f"{task}_replay_rates.json"))
+    try:
+        path = data_path(f"{task}_replay_rates.json")
+    except FileNotFoundError:
+        raise ReplayRatesUnavailable(f"no replay rates are shipped for the {task} library") from None
+    return read_replay_rates(path)
 
 
 @functools.lru_cache(maxsize=2)
@@ -151,5 +159,5 @@ def measure_replay_rates(task: str, library_path: str | Path, *, copies: int, ex
     return ReplayRates(task, counts, copies, seed, library_fingerprint(library), provenance)
 
 
-__all__ = ["ReplayRates", "library_fingerprint", "measure_replay_rates", "read_replay_rates", "replay_once",
-           "shipped_replay_rates", "write_replay_rates"]
+__all__ = ["ReplayRates", "ReplayRatesUnavailable", "library_fingerprint", "measure_replay_rates",
+           "read_replay_rates", "replay_once", "shipped_replay_rates", "write_replay_rates"]

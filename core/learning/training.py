@@ -76,11 +76,7 @@ def make_extractor(library: DemoLibrary, labels: LabelSet, config: TrainConfig, 
     if uses_replay_rates(config.feature_set):
         from core.learning.replay_rates import shipped_replay_rates
 
-        try:
-            replay_rate_a = shipped_replay_rates(library.task).centred_for(library)
-        except FileNotFoundError:
-            raise ValueError(f"no replay rates are shipped for the {library.task} library (make them with "
-                             f"`knotlab library replay-rates`)") from None
+        replay_rate_a = shipped_replay_rates(library.task).centred_for(library)
     return FeatureExtractor(library, config.feature_set, landmarks=landmarks, replay_rate_a=replay_rate_a,
                             parallel=parallel)
 
