@@ -23,10 +23,12 @@ move: a gripper holding the rope anywhere else would drag the tail behind it ove
 
 ``check`` verifies the crossing structure after each step (``_loop_crossing``: one crossing, end on
 top; ``_wrapped``: A plus B with the end under, B before A on the standing part; then the
-figure-eight by its Alexander polynomial). Measured with ``benchmarks/teacher_success.py --task
-figure_eight`` (sampled parameters, perturbed starts): most failures are the wrap (the short tail
-does not reach under the tent and the standing part slides, leaving 1 or 3+ crossings) and the
-thread (the end slips out of the gripper: extra crossings, no knot).
+figure-eight by its Alexander polynomial). Steps read *layout* crossings (``core.knots.layout``):
+a curl of a few links where the end was laid, a fold where the tent was laid back, or the tail
+running along the standing part for a few links do not count. Counting them failed 20% of wraps
+from 0.2 mm perturbed copies of the weakest demonstration starts although the rope was wrapped
+(``benchmarks/teacher_robustness.py``; docs/results/README.md has the rates). The remaining
+failures are the thread: the end catches on the loop's strands and slips out of the gripper.
 """
 
 from __future__ import annotations
@@ -36,7 +38,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from core.demos.trajectory import GRIPPER_CLOSED, BimanualTrajectory, GripperName
-from core.knots import Crossing, analyze, find_crossings
+from core.knots import Crossing, analyze
+from core.knots.layout import layout_crossings
 from core.sim.motions import MotionLimits, Waypoint, park, top_down
 from core.sim.params import FIGURE_EIGHT_ROPE
 from core.teacher.base import (
@@ -103,8 +106,8 @@ class FigureEightScript(KnotScript):
         return NOMINAL
 
     def sample_params(self, rng: np.random.Generator) -> FigureEightParams:
-        """Ranges around ``NOMINAL`` (apex fraction +-0.01, step-0 targets +-2 cm per axis, offsets 3-5
-        links, reaches +-1 cm, heights and pull as below). Validated only as a whole: the success rate
+        """Ranges around ``NOMINAL`` (apex fraction +-0.01, step-0 targets +-2 cm per axis, wrap offset 3-5
+        links, thread offset 4-5, reaches +-1 cm, heights and pull as below). Validated only as a whole: the success rate
         with these samples is what ``benchmarks/teacher_success.py`` reports, not per parameter."""
         u = rng.uniform
         n = NOMINAL
@@ -118,7 +121,7 @@ class FigureEightScript(KnotScript):
             tail_xy=_jitter(n.tail_xy, rng, 0.02),
             wrap_offset=int(rng.integers(3, 6)),
             wrap_reach=float(u(0.09, 0.11)),
-            thread_offset=int(rng.integers(3, 6)),
+            thread_offset=int(rng.integers(4, 6)),  # 3 links left the end catching on the crowded crossing
             thread_reach=float(u(0.11, 0.13)),
             tent=float(u(0.06, 0.08)),
             low=float(u(0.011, 0.013)),
@@ -145,18 +148,19 @@ class FigureEightScript(KnotScript):
 
 
 def _loop_crossing(nodes_n3: np.ndarray) -> Crossing | None:
-    """The single crossing of a rope with one loop and its end on top, else None."""
-    cs = find_crossings(nodes_n3)
+    """The single layout crossing (``core.knots.layout``: curls and overlays of a few links do not
+    count) of a rope with one loop and its end on top, else None."""
+    cs = layout_crossings(nodes_n3)
     if len(cs) == 1 and cs[0].over == cs[0].j:
         return cs[0]
     return None
 
 
 def _wrapped(nodes_n3: np.ndarray) -> tuple[Crossing, Crossing] | None:
-    """(A, B) of a rope after the wrap: two crossings, both of the tail with the standing part, A with
-    the end on top and B (nearer the end along the tail) with the end below, B before A on the
+    """(A, B) of a rope after the wrap: two layout crossings, both of the tail with the standing part,
+    A with the end on top and B (nearer the end along the tail) with the end below, B before A on the
     standing part; else None."""
-    cs = find_crossings(nodes_n3)
+    cs = layout_crossings(nodes_n3)
     if len(cs) != 2:
         return None
     a, b = sorted(cs, key=lambda c: c.j)
@@ -242,8 +246,11 @@ def wrap(nodes_n3: np.ndarray, p: FigureEightParams = NOMINAL) -> BimanualTrajec
     kb = c.i - p.wrap_offset
     if kb < 2:
         raise StepError("the loop's crossing is too close to the rope's start")
-    loop_centre = nodes[c.i + 1 : c.j + 1, :2].mean(axis=0)
-    nrm = _normal_towards(nodes, kb, loop_centre)
+    # the end is dragged from the tail's side of the standing part to the other. The side is read
+    # from the tail just past A, not from the loop's centre: where the standing part bends before A
+    # the loop can lie ahead of node kb rather than beside it, and the drag then ran backwards
+    tail_xy = nodes[min(c.j + 3, len(nodes) - 1), :2]
+    nrm = -_normal_towards(nodes, kb, tail_xy)
     pb = nodes[kb]
     return _drag_under(nodes, kb, pb - p.wrap_reach * nrm, (pb + p.wrap_reach * nrm)[:2], p)
 

@@ -34,7 +34,9 @@ from core.teacher import get_script
 from core.teacher.base import ScriptRun, StepRecord, params_dict, run_script
 from core.teacher.starts import DEFAULT_STARTS, StartParams, start_state
 
-GENERATOR_VERSION = 2  # 2: faster teacher motions (the overhand 3x, figure-eight free moves and pulls 3x)
+# 2: faster teacher motions (the overhand 3x, figure-eight free moves and pulls 3x); 3: the figure-eight
+# teacher reads layout crossings and drags the wrap from the tail's side
+GENERATOR_VERSION = 3
 
 
 @dataclass(frozen=True)
