@@ -76,6 +76,8 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--no-straight", action="store_true", help="only the shipped demonstrations' starts")
     args = ap.parse_args()
+    from tqdm import tqdm
+
     from core.benchmark.stats import wilson_interval
     from core.parallel.executor import make_executor
 
@@ -84,7 +86,8 @@ def main() -> None:
                        for s, name in enumerate(names) for c in range(args.copies)]
     t0 = time.perf_counter()
     with make_executor(kind="local", workers=args.workers) as executor:
-        results = sorted((r for _, r in executor.map(_one, jobs)), key=lambda r: r[0])
+        results = sorted((r for _, r in tqdm(executor.map(_one, jobs), total=len(jobs), desc="teacher runs")),
+                         key=lambda r: r[0])
     wall = time.perf_counter() - t0
     print(f"task {args.task}: {args.copies} copies per start, sigma {args.sigma_mm} mm, seed {args.seed}")
     for s, name in enumerate(names):

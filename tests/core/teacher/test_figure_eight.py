@@ -9,6 +9,7 @@ import pytest
 
 from core.demos.trajectory import GRIPPER_CLOSED, GRIPPER_OPEN
 from core.knots import analyze, find_crossings
+from core.knots.layout import layout_crossings
 from core.sim.params import FIGURE_EIGHT_ROPE
 from core.sim.state import straight_nodes
 from core.teacher import ScriptRun, get_script, run_script
@@ -58,6 +59,12 @@ def _cut_after_wrap() -> np.ndarray:
     return _rope(_LOOP + _AFTER_WRAP[:2] + [(-0.2, 0.2, LOW)])
 
 
+def _cut_after_wrap_with_curl() -> np.ndarray:
+    """As ``_cut_after_wrap`` with a curl of about 6 links in the end, as a laid end often has."""
+    return _rope(_LOOP + _AFTER_WRAP[:2] + [(-0.2, 0.2, LOW), (-0.24, 0.2, LOW), (-0.24, 0.24, LOW), (-0.22, 0.24, HIGH),
+                                            (-0.22, 0.16, HIGH)])
+
+
 def test_registered_and_interface() -> None:
     script = get_script("figure_eight")
     assert isinstance(script, FigureEightScript)
@@ -76,6 +83,24 @@ def test_synthetic_states_and_checks() -> None:
     # the state after the wrap: the figure-eight cut before the thread (crossings A and B only)
     cut = _cut_after_wrap()
     assert len(find_crossings(cut)) == 2 and script.check(1, cut) and analyze(cut).knot_type == "unknot"
+    # a curl in the end is not a crossing the steps read: the wrap is done, and the thread is planned
+    # from A as without it
+    curled = _cut_after_wrap_with_curl()
+    assert len(find_crossings(curled)) == 3 and len(layout_crossings(curled)) == 2 and script.check(1, curled)
+    thread(curled)
+
+
+def test_wrap_drags_the_end_from_the_tail_side() -> None:
+    """The standing part climbs into A along y = x with the loop to the right, ahead of the climb; the
+    tail leaves A downwards (y < x). The end must be dragged under to the other side (y > x), wherever
+    the loop's centre lies (reading the side from it dragged this one backwards)."""
+    looped = _rope([(-0.1, -0.1, LOW), (0.0, 0.0, LOW), (0.06, 0.0, HIGH), (0.12, 0.0, LOW), (0.14, 0.08, LOW),
+                    (0.08, 0.13, LOW), (0.02, 0.08, LOW), (0.0, 0.0, HIGH), (0.0, -0.07, LOW), (0.05, -0.25, LOW)])
+    assert FigureEightScript().check(0, looped)
+    r = wrap(looped).r
+    released = np.flatnonzero(r.closed_t[:-1] & ~r.closed_t[1:])[-1]  # where the end is let go
+    x, y = r.positions_t3[released, :2]
+    assert y > x + 0.03
 
 
 def test_sample_params_seeded_and_varied() -> None:
@@ -88,7 +113,7 @@ def test_sample_params_seeded_and_varied() -> None:
     for p in (script.sample_params(np.random.default_rng(s)) for s in range(20)):
         assert abs(p.apex_fraction - NOMINAL.apex_fraction) <= 0.01
         assert 0.06 <= p.tent <= 0.08 and 0.08 <= p.pull <= 0.12
-        assert 3 <= p.wrap_offset <= 5 and 3 <= p.thread_offset <= 5
+        assert 3 <= p.wrap_offset <= 5 and 4 <= p.thread_offset <= 5
         assert len(p.swing_via) == len(NOMINAL.swing_via)
 
 
@@ -135,7 +160,7 @@ def _assert_tied(run: ScriptRun) -> None:
     assert run.success, run.error
     assert [r.step for r in run.records] == [0, 1, 2, 3]
     assert all(r.outcome.failure is None and r.check_passed for r in run.records)
-    assert [r.outcome.n_crossings for r in run.records[:2]] == [1, 2]
+    assert [len(layout_crossings(r.outcome.next_state.nodes())) for r in run.records[:2]] == [1, 2]
     assert run.final_knot == "figure_eight"
     for prev, nxt in zip(run.records[:-1], run.records[1:], strict=True):
         assert nxt.start_state.equals(prev.outcome.next_state)
