@@ -47,7 +47,7 @@ def without_small_moves(crossings: list[Crossing], *, max_links: int = SMALL_LIN
 
 
 def _curl(passes_p: list[tuple[float, int, bool]], max_links: int) -> set[int]:
-    for (pos_a, a, _), (pos_b, b, _) in zip(passes_p, passes_p[1:]):
+    for (pos_a, a, _), (pos_b, b, _) in zip(passes_p, passes_p[1:], strict=False):
         if a == b and pos_b - pos_a <= max_links:
             return {a}
     return set()

@@ -107,8 +107,9 @@ class FigureEightScript(KnotScript):
 
     def sample_params(self, rng: np.random.Generator) -> FigureEightParams:
         """Ranges around ``NOMINAL`` (apex fraction +-0.01, step-0 targets +-2 cm per axis, wrap offset 3-5
-        links, thread offset 4-5, reaches +-1 cm, heights and pull as below). Validated only as a whole: the success rate
-        with these samples is what ``benchmarks/teacher_success.py`` reports, not per parameter."""
+        links, thread offset 4-5, reaches +-1 cm, heights and pull as below). Validated only as a whole:
+        the success rate with these samples is what ``benchmarks/teacher_success.py`` reports, not per
+        parameter."""
         u = rng.uniform
         n = NOMINAL
         return FigureEightParams(

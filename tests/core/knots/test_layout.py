@@ -15,7 +15,7 @@ from core.knots.layout import layout_crossings
 def _polyline(*points: tuple[float, float, float]) -> np.ndarray:
     """Nodes along the straight pieces between ``points``, about one unit apart."""
     out = [np.array(points[0], float)]
-    for a, b in zip(points, points[1:]):
+    for a, b in zip(points, points[1:], strict=False):
         a_3, b_3 = np.array(a, float), np.array(b, float)
         k = max(int(np.ceil(np.linalg.norm(b_3[:2] - a_3[:2]))), 1)
         out += [a_3 + (b_3 - a_3) * t for t in np.arange(1, k + 1) / k]

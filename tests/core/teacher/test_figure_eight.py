@@ -61,8 +61,8 @@ def _cut_after_wrap() -> np.ndarray:
 
 def _cut_after_wrap_with_curl() -> np.ndarray:
     """As ``_cut_after_wrap`` with a curl of about 6 links in the end, as a laid end often has."""
-    return _rope(_LOOP + _AFTER_WRAP[:2] + [(-0.2, 0.2, LOW), (-0.24, 0.2, LOW), (-0.24, 0.24, LOW), (-0.22, 0.24, HIGH),
-                                            (-0.22, 0.16, HIGH)])
+    curl = [(-0.2, 0.2, LOW), (-0.24, 0.2, LOW), (-0.24, 0.24, LOW), (-0.22, 0.24, HIGH), (-0.22, 0.16, HIGH)]
+    return _rope(_LOOP + _AFTER_WRAP[:2] + curl)
 
 
 def test_registered_and_interface() -> None:
@@ -166,14 +166,13 @@ def _assert_tied(run: ScriptRun) -> None:
         assert nxt.start_state.equals(prev.outcome.next_state)
 
 
-# The figure-eight teacher is not robust to the last bit: from the exact straight rope it ties on the
-# AVX-512 machine that built the library and fails its wrap check on an AVX2 EPYC, and single perturbed
-# starts flip between CPUs the same way (issue 17's open part: a robust wrap, then a rebuilt library).
-# What holds on every CPU is its rate: 61 of 100 drawn starts with sampled parameters on the machine
-# that built the library (benchmarks/teacher_success.py); 192 of 230 copies, moved 0.2 mm per node, of
-# the straight rope and the 22 shipped demonstration starts on an x86-64-v4 EPYC
-# (benchmarks/teacher_robustness.py, docs/results/README.md). At a rate of 0.6, fewer than 3 of
-# 10 happens once in 80 runs; a broken teacher ties none.
+# Single teacher runs are not reproducible across CPUs (a run from the exact straight rope tied on one
+# EPYC and failed its wrap on another), so what is tested is the rate. With generator 3 (layout
+# crossings, the wrap's side from the tail) the library build tied 22 of 29 drawn starts, and 216 of
+# 230 copies, moved 0.2 mm per node, of the straight rope and the 22 shipped demonstration starts
+# (benchmarks/teacher_robustness.py, docs/results/README.md); generator 2 tied 61 of 100 drawn starts
+# (benchmarks/teacher_success.py). At a rate of 0.6, fewer than 3 of 10 happens once in 80 runs; a
+# broken teacher ties none.
 DRAWN_STARTS = 10
 MIN_TIED = 3
 
