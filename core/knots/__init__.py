@@ -41,7 +41,8 @@ Caveat: the Alexander polynomial does not tell the chirality and is 1 for a few 
 crossings, e.g. Kinoshita-Terasaka), irrelevant for ropes on a table.
 
 Modules: ``crossings`` (projection and rope crossings), ``closure`` (the closing arc), ``alexander``
-(Gauss code, simplification, Alexander polynomial), ``classify`` (the knot type).
+(Gauss code, simplification, Alexander polynomial), ``classify`` (the knot type), ``layout`` (the
+crossings without curls and overlays of a few links, which scripted steps read).
 """
 
 from core.knots.alexander import FIGURE_EIGHT_ALEXANDER, TREFOIL_ALEXANDER, UNKNOT_ALEXANDER
