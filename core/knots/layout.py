@@ -29,11 +29,7 @@ SMALL_LINKS = 8  # default ``max_links``: the figure-eight's loops are 25+ links
 def layout_crossings(nodes_n3: npt.ArrayLike, *, max_links: int = SMALL_LINKS) -> list[Crossing]:
     """The rope's crossings (``find_crossings``) without curls and overlays of at most
     ``max_links`` links, in ``find_crossings`` order."""
-    return without_small_moves(find_crossings(nodes_n3), max_links=max_links)
-
-
-def without_small_moves(crossings: list[Crossing], *, max_links: int = SMALL_LINKS) -> list[Crossing]:
-    """``crossings`` of one rope without the curls and overlays of at most ``max_links`` links."""
+    crossings = find_crossings(nodes_n3)
     # passes along the rope: (position in links from node 0, crossing index, is over)
     passes_p = sorted((pos, c, over) for c, x in enumerate(crossings)
                       for pos, over in ((x.i + x.s_i, x.over == x.i), (x.j + x.s_j, x.over == x.j)))
@@ -68,4 +64,4 @@ def _overlay(passes_p: list[tuple[float, int, bool]], max_links: int) -> set[int
     return set()
 
 
-__all__ = ["SMALL_LINKS", "layout_crossings", "without_small_moves"]
+__all__ = ["SMALL_LINKS", "layout_crossings"]

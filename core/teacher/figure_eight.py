@@ -25,10 +25,10 @@ move: a gripper holding the rope anywhere else would drag the tail behind it ove
 top; ``_wrapped``: A plus B with the end under, B before A on the standing part; then the
 figure-eight by its Alexander polynomial). Steps read *layout* crossings (``core.knots.layout``):
 a curl of a few links where the end was laid, a fold where the tent was laid back, or the tail
-running along the standing part for a few links do not count. Counting them failed 20% of wraps
-from 0.2 mm perturbed copies of the weakest demonstration starts although the rope was wrapped
-(``benchmarks/teacher_robustness.py``; docs/results/README.md has the rates). The remaining
-failures are the thread: the end catches on the loop's strands and slips out of the gripper.
+running along the standing part for a few links do not count. Counting them failed 23 of 110 wraps
+from 0.2 mm perturbed copies of the weakest demonstration starts, most of them on a wrapped rope
+(docs/results/README.md, "How robust the teacher is"). The remaining failures are mostly the
+thread: the end catches on the loop's strands and slips out of the gripper.
 """
 
 from __future__ import annotations
