@@ -32,6 +32,7 @@ def run_label(args: argparse.Namespace) -> int:
     from core.benchmark.evaluate import EpisodeConfig
     from core.learning.labels import LabelSet, merge_label_sets, read_labels, write_labels
     from core.learning.oracle import LABEL_SEED, OracleParams, label_many
+    from core.provenance import sha256_file
 
     task = common.task_spec(args.task)
     library = common.library_path(args)
@@ -45,7 +46,7 @@ def run_label(args: argparse.Namespace) -> int:
                        "rounds train their own guides)")
     seed = LABEL_SEED if args.seed is None else args.seed
     # how the executions were drawn and labelled: what --resume must match
-    made_by: dict[str, int | str] = {"oracle_seed": seed}
+    made_by: dict[str, int | str] = {"oracle_seed": seed, "library_sha256": sha256_file(library)}
     if args.labeler == "expert":
         expert = _expert_params(args)
         made_by.update(labeler="expert", expert_n_candidates=expert.n_candidates, expert_n_rollouts=expert.n_rollouts,
@@ -233,7 +234,8 @@ def read_guide(path: str | None, library: str, *, option: str = "--guide") -> st
 
 def _resumable(path: Path, task: str, n: int, made_by: dict[str, int | str]) -> Any:
     """The oracle labels already in ``path``, checked to be executions 0..n-1 made as ``made_by`` says
-    (files from before these attributes were written are checked by their runs' seeds alone)."""
+    (files from before these attributes were written, or before ``library_sha256`` was, are checked by
+    what they record and their runs' seeds)."""
     from core.benchmark.tasks import draw_seeds
     from core.learning.labels import LabelSet, read_label_attrs, read_labels
 

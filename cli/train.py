@@ -16,13 +16,18 @@ def train_model_file(task: str, library_path: str, labels_path: Path, feature_se
                      margins: str = "trajectory") -> Path:
     """Fit on the labels of ``task`` in ``labels_path`` (``subset``: of their executions) and save to ``out``."""
     from core.demos.library import read_library
-    from core.learning.labels import read_labels
+    from core.learning.labels import read_label_attrs, read_labels
     from core.learning.replay_rates import ReplayRatesUnavailable
     from core.learning.training import TrainConfig, train_model
     from core.provenance import sha256_file
 
     if not labels_path.is_file():
         raise CliError(f"no labels at {labels_path} (run `knotlab label --auto --task {task} --n N` first)")
+    # labels name segments, and a rebuilt library reuses the names: labels say which library they came from
+    made_on, library_sha = read_label_attrs(labels_path).get("library_sha256"), sha256_file(library_path)
+    if made_on is not None and made_on != library_sha:
+        raise CliError(f"{labels_path} was labelled on the library with sha256 {made_on[:10]}..., not "
+                       f"{library_path} ({library_sha[:10]}...): train with that library, or relabel")
     labels = read_labels(labels_path).for_task(task)
     if subset is not None:
         labels = labels.subset(subset)
@@ -46,7 +51,7 @@ def train_model_file(task: str, library_path: str, labels_path: Path, feature_se
     try:
         model = train_model(library, labels, config, task=task, progress=progress,
                             provenance={"labels": str(labels_path), "labels_sha256": sha256_file(labels_path),
-                                        "library": library_path, "library_sha256": sha256_file(library_path),
+                                        "library": library_path, "library_sha256": library_sha,
                                         "subset": subset})
     except ReplayRatesUnavailable as error:
         raise CliError(f"{feature_set} needs the library's replay rates ({error}); make them with `knotlab "

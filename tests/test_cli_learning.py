@@ -183,6 +183,7 @@ def test_committed_figure_eight_oracle_labels_are_what_the_task_defaults_make(
 def test_label_with_the_expert_by_default(
         tiny_library_path: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from core.learning.labels import read_label_attrs
+    from core.provenance import sha256_file
 
     out = tmp_path / "labels.h5"
     label = ["label", "--auto", "--task", "overhand", "--library", str(tiny_library_path), "--workers", "1",
@@ -197,6 +198,14 @@ def test_label_with_the_expert_by_default(
     assert "all 1 executions are labelled already" in capsys.readouterr().out
     assert main([*label, "--resume", "--rollouts", "2"]) == 2
     assert "expert_n_rollouts 0 (asked: 2)" in capsys.readouterr().err
+    # the labels record their library: training them on another (the shipped one) is refused
+    assert attrs["library_sha256"] == sha256_file(tiny_library_path)
+    assert main(["train", "--task", "overhand", "--labels", str(out), "--out", str(tmp_path / "m.json")]) == 2
+    assert "was labelled on the library with sha256" in capsys.readouterr().err
+    assert not (tmp_path / "m.json").exists()
+    shipped = str(Path(__file__).resolve().parents[1] / "core/data/overhand_library.h5")
+    assert main([shipped if a == str(tiny_library_path) else a for a in label] + ["--resume"]) == 2
+    assert "library_sha256" in capsys.readouterr().err
 
 
 def test_label_with_the_search_teacher(tiny_library_path: Path, tmp_path: Path,
@@ -261,11 +270,11 @@ def test_committed_overhand_labels_are_what_the_search_teacher_makes(capsys: pyt
 def test_committed_figure_eight_labels_are_what_the_search_teacher_makes(
         capsys: pytest.CaptureFixture[str]) -> None:
     """The committed figure-eight labels are the search teacher's, guided by the committed model (trained on
-    the oracle's labels, sha256 27af018177..., `labels_oracle.h5`): resuming them to their 80 executions
-    has nothing left to do."""
+    the oracle's labels, sha256 cff4faa54d..., `labels_oracle.h5`; all three made on the generator-3
+    library): resuming them to their 80 executions has nothing left to do."""
     results = Path(__file__).resolve().parents[1] / "docs/results/figure_eight"
     model = results / "search_teacher_model.json"
-    assert json.loads(model.read_text())["provenance"]["labels_sha256"].startswith("27af018177")
+    assert json.loads(model.read_text())["provenance"]["labels_sha256"].startswith("cff4faa54d")
     search = ["label", "--auto", "--labeler", "search", "--task", "figure_eight", "--n", "80", "--resume",
               "--model", str(model), "--out", str(results / "labels.h5")]
     assert main(search) == 0
