@@ -24,8 +24,8 @@ def train_model_file(task: str, library_path: str, labels_path: Path, feature_se
     if not labels_path.is_file():
         raise CliError(f"no labels at {labels_path} (run `knotlab label --auto --task {task} --n N` first)")
     # labels name segments, and a rebuilt library reuses the names: labels say which library they came from
-    made_on, library_sha = read_label_attrs(labels_path).get("library_sha256"), sha256_file(library_path)
-    if made_on is not None and made_on != library_sha:
+    made_on, library_sha = str(read_label_attrs(labels_path).get("library_sha256", "")), sha256_file(library_path)
+    if made_on and made_on != library_sha:
         raise CliError(f"{labels_path} was labelled on the library with sha256 {made_on[:10]}..., not "
                        f"{library_path} ({library_sha[:10]}...): train with that library, or relabel")
     labels = read_labels(labels_path).for_task(task)

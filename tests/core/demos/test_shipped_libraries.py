@@ -103,9 +103,9 @@ def _assert_ties(task, segs, outcomes) -> None:
 MAX_MEDIAN_DRIFT = 0.03  # m
 
 
-# The figure-eight library's chains are not robust to the last bit (demo17 misgrasps at its second step
-# on an AVX2 EPYC): it is rebuilt once the teacher's wrap is (issue 17's open part); its segments are
-# replayed one by one below and in the slow whole-library test.
+# The figure-eight library's chains are not all robust to the last bit: the teacher ties from 8 of 10
+# copies of demo17's start moved by 0.2 mm (generator 3; docs/results/README.md), and the sample below
+# draws demo17. Its segments are replayed one by one below and in the slow whole-library test.
 @pytest.mark.parametrize("task", ["overhand"])
 def test_replaying_sample_of_demonstrations_ties_the_knot(task):
     """Two demonstrations replayed as recorded and nudged by a few ulps (a foreign CPU simulated here)
