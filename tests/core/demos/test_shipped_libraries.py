@@ -171,10 +171,10 @@ def test_replay_checks_fail_on_a_broken_demonstration():
 
 # Segment outcomes replayed from their recorded starts are a claim about rates across CPUs, not about
 # every segment: a marginal segment's outcome class flips under last-bit differences. Measured on an AVX2
-# EPYC against the AVX-512 machine that built the libraries: overhand 146/146 segments on both; figure-
-# eight 85/88 (demo18-seg00, demo6-seg01, demo7-seg02 fail their step's check: one per step) against
-# 88/88. The bound sits below what both CPUs measured and far above what a wrong replay gives (tested
-# above).
+# EPYC against the AVX-512 machine that built the libraries: overhand 146/146 segments on both; the
+# generator-2 figure-eight 85/88 (one failing segment per step) against 88/88. The generator-3 figure-
+# eight passes on the machine that built it; on AVX2 it is not measured yet. The bound sits below what
+# both CPUs measured and far above what a wrong replay gives (tested above).
 MIN_SEGMENT_PASS_RATE = {"overhand": 0.95, "figure_eight": 0.9}
 
 
