@@ -103,9 +103,9 @@ def _assert_ties(task, segs, outcomes) -> None:
 MAX_MEDIAN_DRIFT = 0.03  # m
 
 
-# The figure-eight library's chains are not robust to the last bit (demo17 misgrasps at its second step
-# on an AVX2 EPYC): it is rebuilt once the teacher's wrap is (issue 17's open part); its segments are
-# replayed one by one below and in the slow whole-library test.
+# The figure-eight library's chains are not all robust to the last bit: the teacher ties from 8 of 10
+# copies of demo17's start moved by 0.2 mm (generator 3; docs/results/README.md), and the sample below
+# draws demo17. Its segments are replayed one by one below and in the slow whole-library test.
 @pytest.mark.parametrize("task", ["overhand"])
 def test_replaying_sample_of_demonstrations_ties_the_knot(task):
     """Two demonstrations replayed as recorded and nudged by a few ulps (a foreign CPU simulated here)
@@ -171,10 +171,10 @@ def test_replay_checks_fail_on_a_broken_demonstration():
 
 # Segment outcomes replayed from their recorded starts are a claim about rates across CPUs, not about
 # every segment: a marginal segment's outcome class flips under last-bit differences. Measured on an AVX2
-# EPYC against the AVX-512 machine that built the libraries: overhand 146/146 segments on both; figure-
-# eight 85/88 (demo18-seg00, demo6-seg01, demo7-seg02 fail their step's check: one per step) against
-# 88/88. The bound sits below what both CPUs measured and far above what a wrong replay gives (tested
-# above).
+# EPYC against the AVX-512 machine that built the libraries: overhand 146/146 segments on both; the
+# generator-2 figure-eight 85/88 (one failing segment per step) against 88/88. The generator-3 figure-
+# eight passes on the machine that built it; on AVX2 it is not measured yet. The bound sits below what
+# both CPUs measured and far above what a wrong replay gives (tested above).
 MIN_SEGMENT_PASS_RATE = {"overhand": 0.95, "figure_eight": 0.9}
 
 
