@@ -3,7 +3,8 @@
 File layout (``FORMAT_VERSION`` 1)::
 
     /                      attrs: format="knotlab-labels", format_version, created (ISO 8601 UTC),
-                                  task_filter ("" = all tasks), n_executions, n_steps, n_failures
+                                  task_filter ("" = all tasks), n_executions, n_steps, n_failures,
+                                  library_sha256 (only when every exported execution used one library)
     /{execution}-{step:02d}   one group per committed step, in (execution, step) order
         cloud_xyz   (n, 3)  observed cloud of the state                         [original]
         action      str     committed segment name                              [original]
@@ -47,7 +48,7 @@ from core.learning.labels import (
     write_labels,
 )
 from core.learning.labels import step_group_name as step_group_name
-from db.models import Candidate, Execution, ExecutionStatus, FailureState, Step
+from db.models import Candidate, Execution, ExecutionStatus, FailureState, Library, Step
 from db.reviews import ReviewFilter, ReviewState, keeps, review_states
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "LabelExportSummary", "export_labels", "label_set_from_db", "step_group_name"]
@@ -172,6 +173,9 @@ def export_labels(
     expert's choice) and ``execution_status`` tells them apart. ``reviewed``: as ``label_set_from_db``.
     """
     label_set = label_set_from_db(session, task=task, include_incomplete=include_incomplete, reviewed=reviewed)
-    path = write_labels(label_set, out_path)
+    # labels name segments and a rebuilt library reuses the names: `knotlab train` checks this attribute
+    libraries = set(session.scalars(select(Library.sha256).join(Execution, Execution.library_id == Library.id)
+                                    .where(Execution.id.in_([r.execution_id for r in label_set.runs]))))
+    path = write_labels(label_set, out_path, attrs={"library_sha256": libraries.pop()} if len(libraries) == 1 else None)
     return LabelExportSummary(path=path, n_executions=sum(1 for r in label_set.runs if r.steps),
                               n_steps=label_set.n_steps, n_failures=len(label_set.all_failures))

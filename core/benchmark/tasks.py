@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import datetime
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -152,10 +152,12 @@ def settle_state(world: RopeWorld, state: RopeState) -> RopeState:
 
 
 def perturb(state: RopeState, rng: np.random.Generator, world: RopeWorld, *,
-            params: PerturbParams = PROTOCOL, table: TableParams = TABLE, keep_crossings: bool = False) -> RopeState:
+            params: PerturbParams = PROTOCOL, table: TableParams = TABLE, keep_crossings: bool = False,
+            accept: Callable[[np.ndarray], bool] | None = None) -> RopeState:
     """A settled perturbation of ``state`` (see the module docstring), drawn from ``rng``.
     ``keep_crossings``: instead of no crossing, require as many crossings as ``state`` has (for
-    perturbing intermediate states of a knot, e.g. a rope with a loop)."""
+    perturbing intermediate states of a knot, e.g. a rope with a loop). ``accept``: also redraw until
+    it holds for the settled nodes (N, 3): the same count can be another structure."""
     rope = world.rope
     base = state.nodes()
     want = crossing_count(base) if keep_crossings else 0
@@ -164,10 +166,12 @@ def perturb(state: RopeState, rng: np.random.Generator, world: RopeWorld, *,
         if crossing_count(pushed) != want:
             continue
         nodes = restore_length(pushed, n_links=rope.n_links, link_length=rope.link_length)
+        if accept is not None and not accept(nodes):  # cheaper before settling; settling can still change it
+            continue
         new = state_from_nodes(nodes, n_links=rope.n_links, link_length=rope.link_length, radius=rope.radius,
                                table_top=table.top)
         settled = settle_state(world, new)
-        if world.on_table() and crossing_count(settled.nodes()) == want:
+        if world.on_table() and crossing_count(settled.nodes()) == want and (accept is None or accept(settled.nodes())):
             return settled
     raise ValueError(f"no valid perturbation in {params.max_tries} draws")
 

@@ -4,7 +4,9 @@ Index letters: a = action (library segment), c = perturbed copy.
 
 For segment a and copy c (generator ``np.random.default_rng([seed, a, c])``), the segment's recorded
 start is perturbed by the benchmark protocol (``core.benchmark.tasks.perturb``, keeping its crossing
-count, as the library's recoveries are drawn) and the segment is transferred onto it
+count, as the library's recoveries are drawn, and the teacher's check of the step before: a copy
+whose push undid the wrap is no start of the thread; on the figure-eight library 76% of thread
+copies that kept their count had lost the wrap) and the segment is transferred onto it
 (``core.benchmark.mdp.Transition``, the task's episode settings). The replay *succeeds* when it ends
 without failure and the rope meets the condition the teacher's step is meant to reach
 (``KnotScript.check``: for the last step, the goal knot). ``rate[a]`` = successes / replays; copies
@@ -126,14 +128,17 @@ def replay_once(job: tuple[str, str, int, int, int]) -> bool | None:
     task, library_path, a, c, seed = job
     seg = _library(library_path).segments[a]
     config = EpisodeConfig.for_task(task)
+    script = get_script(task)
+    still_a_start = (lambda nodes: script.check(seg.step - 1, nodes)) if seg.step > 0 else None
     with Transition(config.mdp) as transition:
         start = RopeState.from_array(seg.rope_state_l13, link_length=config.mdp.rope.link_length)
         try:
-            state = perturb(start, np.random.default_rng([seed, a, c]), transition.world(), keep_crossings=True)
+            state = perturb(start, np.random.default_rng([seed, a, c]), transition.world(), keep_crossings=True,
+                            accept=still_a_start)
         except ValueError:
             return None
         out = transition(state, seg)
-    return out.failure is None and get_script(task).check(seg.step, out.next_state.nodes())
+    return out.failure is None and script.check(seg.step, out.next_state.nodes())
 
 
 def measure_replay_rates(task: str, library_path: str | Path, *, copies: int, executor: Executor, seed: int = 0,

@@ -33,6 +33,7 @@ def test_export_all_tasks(session_factory: sessionmaker[Session], tmp_path: Path
         assert h5.attrs["format_version"] == FORMAT_VERSION
         assert h5.attrs["task_filter"] == ""
         assert h5.attrs["n_steps"] == 9
+        assert h5.attrs["library_sha256"] == "0" * 64  # every sample execution used the one library
         expected_groups = (
             {f"{e1}-{k:02d}" for k in range(3)}
             | {f"{e2}-{k:02d}" for k in range(2)}
@@ -90,4 +91,4 @@ def test_export_task_filter_and_complete_only(session_factory: sessionmaker[Sess
         assert h5["f0"].attrs["task"] == "overhand"
     assert (empty.n_executions, empty.n_steps, empty.n_failures) == (0, 0, 0)
     with h5py.File(tmp_path / "none.h5", "r") as h5:
-        assert list(h5.keys()) == []
+        assert list(h5.keys()) == [] and "library_sha256" not in h5.attrs  # no execution, no library

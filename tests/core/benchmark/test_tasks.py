@@ -9,6 +9,7 @@ from core.benchmark.tasks import (
     EVAL_SEED,
     HOLDOUT_SEED,
     PROTOCOL,
+    PerturbParams,
     TASKS,
     draw_seeds,
     load_states,
@@ -82,6 +83,15 @@ def test_perturb_follows_protocol_and_is_reproducible(world):
         moved = np.linalg.norm(nodes[:, :2] - base.nodes()[:, :2], axis=1)
         assert moved.max() > 0.03  # it was perturbed
         assert perturb(base, np.random.default_rng(seed), world).equals(s)
+
+
+def test_perturb_redraws_until_accepted(world):
+    base = straight_state(ROPE)
+    centre_x = float(base.nodes()[:, 0].mean())
+    moved_right = perturb(base, np.random.default_rng(0), world, accept=lambda n: n[:, 0].mean() > centre_x + 0.01)
+    assert moved_right.nodes()[:, 0].mean() > centre_x + 0.01
+    with pytest.raises(ValueError, match="no valid perturbation"):
+        perturb(base, np.random.default_rng(0), world, params=PerturbParams(max_tries=3), accept=lambda n: False)
 
 
 def test_draw_seeds_prefix_stable():

@@ -31,12 +31,15 @@ def test_every_segment_is_replayed_and_the_file_round_trips(tiny_library: DemoLi
     n = len(tiny_library)
     assert seen[-1] == (n, n)
     assert list(rates.counts) == list(tiny_library.names)
-    assert all(replays == 1 and successes in (0, 1) for successes, replays in rates.counts.values())
+    # a later step's copy must still pass the step before's check (the tiny library's knot rarely
+    # survives the protocol's pushes): it may find no copy, the loop always does
+    assert all(replays in (0, 1) and successes <= replays for successes, replays in rates.counts.values())
+    assert rates.counts["demo0-seg00"][1] == 1
     assert len(rates.provenance["library_sha256"]) == 64
     write_replay_rates(rates, tmp_path / "rates.json")
     again = read_replay_rates(tmp_path / "rates.json")
     assert again == rates
-    np.testing.assert_array_equal(again.rates_for(tiny_library), [s / r for s, r in rates.counts.values()])
+    np.testing.assert_array_equal(again.rates_for(tiny_library), [s / r if r else 0.0 for s, r in rates.counts.values()])
 
 
 def test_rates_of_another_library_and_other_files_are_refused(tiny_library: DemoLibrary,  # noqa: F811
