@@ -39,7 +39,8 @@ def test_every_segment_is_replayed_and_the_file_round_trips(tiny_library: DemoLi
     write_replay_rates(rates, tmp_path / "rates.json")
     again = read_replay_rates(tmp_path / "rates.json")
     assert again == rates
-    np.testing.assert_array_equal(again.rates_for(tiny_library), [s / r if r else 0.0 for s, r in rates.counts.values()])
+    expected = [s / r if r else 0.0 for s, r in rates.counts.values()]  # no copy found: rate 0
+    np.testing.assert_array_equal(again.rates_for(tiny_library), expected)
 
 
 def test_rates_of_another_library_and_other_files_are_refused(tiny_library: DemoLibrary,  # noqa: F811
