@@ -1,4 +1,4 @@
-"""The analysis scripts under scripts/: paired comparison of two evaluations, label cost ranks."""
+"""The analysis scripts under scripts/: paired comparison of two evaluations, label cost ranks, step chains."""
 
 from __future__ import annotations
 
@@ -59,3 +59,21 @@ def test_label_cost_ranks_of_the_demonstrations_own_steps(tiny_library: DemoLibr
     ranks, n_runs = ranks_script.cost_ranks(FeatureExtractor(tiny_library, "bias_cost"), str(tmp_path / "labels.h5"),
                                             "overhand")
     assert (ranks, n_runs) == ([0, 0, 0], 1)
+
+
+def test_step_chain_follows_episodes_while_they_do_the_steps_in_order() -> None:
+    chain = _script("step_chain")
+
+    def episode(*steps: tuple[str, int, str, str | None]) -> dict[str, object]:
+        return {"success": steps[-1][2] == "figure_eight",
+                "steps": [{"action": a, "n_crossings": n, "knot": k, "failure": f} for a, n, k, f in steps]}
+
+    episodes = [
+        episode(("demo1-seg00", 1, "unknot", None), ("demo2-seg01", 2, "unknot", None),
+                ("demo3-seg02", 4, "figure_eight", None)),                            # the whole chain
+        episode(("demo1-seg00", 1, "unknot", None), ("demo2-seg02", 3, "unknot", None)),  # skips the wrap
+        episode(("demo1-seg00", 1, "unknot", "misgrasp"), ("demo2-seg01", 2, "unknot", None)),  # the loop failed
+        episode(("demo1-seg00", 1, "unknot", None), ("demo2-seg01", 2, "unknot", None),
+                ("demo3-seg02", 3, "unknot", None)),                                   # the thread did not tie
+    ]
+    assert chain.chain_counts(episodes, "figure_eight") == [(4, 4, 3), (3, 2, 2), (2, 2, 1)]
