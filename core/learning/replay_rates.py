@@ -117,23 +117,29 @@ def _library(path: str) -> DemoLibrary:
     return read_library(path)
 
 
-def replay_once(job: tuple[str, str, int, int, int]) -> bool | None:
-    """(task, library path, action a, copy c, seed) -> did the replay succeed; None: no perturbation."""
+ReplayJob = tuple[str, str, int, int, int] | tuple[str, str, int, int, int, int]
+
+
+def replay_once(job: ReplayJob) -> bool | None:
+    """(task, library path, action a, copy c, seed[, start b]) -> did the replay succeed; None: no
+    perturbation. b (default a): the segment whose recorded start is perturbed, e.g. another
+    demonstration's of the same step (``benchmarks/cross_start_rates.py``)."""
     from core.benchmark.evaluate import EpisodeConfig
     from core.benchmark.mdp import Transition
     from core.benchmark.tasks import perturb
     from core.sim.state import RopeState
     from core.teacher import get_script
 
-    task, library_path, a, c, seed = job
+    task, library_path, a, c, seed, *start = job
     seg = _library(library_path).segments[a]
+    start_seg = _library(library_path).segments[start[0] if start else a]
     config = EpisodeConfig.for_task(task)
     script = get_script(task)
     still_a_start = (lambda nodes: script.check(seg.step - 1, nodes)) if seg.step > 0 else None
     with Transition(config.mdp) as transition:
-        start = RopeState.from_array(seg.rope_state_l13, link_length=config.mdp.rope.link_length)
+        recorded = RopeState.from_array(start_seg.rope_state_l13, link_length=config.mdp.rope.link_length)
         try:
-            state = perturb(start, np.random.default_rng([seed, a, c]), transition.world(), keep_crossings=True,
+            state = perturb(recorded, np.random.default_rng([seed, a, c]), transition.world(), keep_crossings=True,
                             accept=still_a_start)
         except ValueError:
             return None
@@ -164,5 +170,5 @@ def measure_replay_rates(task: str, library_path: str | Path, *, copies: int, ex
     return ReplayRates(task, counts, copies, seed, library_fingerprint(library), provenance)
 
 
-__all__ = ["ReplayRates", "ReplayRatesUnavailable", "library_fingerprint", "measure_replay_rates",
+__all__ = ["ReplayJob", "ReplayRates", "ReplayRatesUnavailable", "library_fingerprint", "measure_replay_rates",
            "read_replay_rates", "replay_once", "shipped_replay_rates", "write_replay_rates"]
