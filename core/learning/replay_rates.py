@@ -28,12 +28,16 @@ import json
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from core.demos.library import DemoLibrary
 from core.parallel.executor import Executor
+
+if TYPE_CHECKING:
+    from core.benchmark.mdp import Transition
+    from core.sim.state import RopeState
 
 FORMAT = "knotlab-replay-rates"
 
@@ -120,31 +124,42 @@ def _library(path: str) -> DemoLibrary:
 ReplayJob = tuple[str, str, int, int, int] | tuple[str, str, int, int, int, int]
 
 
+def replay_start(job: ReplayJob, transition: Transition) -> RopeState | None:
+    """The perturbed copy that ``replay_once`` transfers onto, settled in ``transition``'s world; None:
+    none found."""
+    from core.benchmark.tasks import perturb
+    from core.sim.state import RopeState
+    from core.teacher import get_script
+
+    task, library_path, a, c, seed, *start = job
+    step = _library(library_path).segments[a].step
+    recorded_seg = _library(library_path).segments[start[0] if start else a]
+    script = get_script(task)
+    still_a_start = (lambda nodes: script.check(step - 1, nodes)) if step > 0 else None
+    recorded = RopeState.from_array(recorded_seg.rope_state_l13, link_length=transition.params.rope.link_length)
+    try:
+        return perturb(recorded, np.random.default_rng([seed, a, c]), transition.world(), keep_crossings=True,
+                       accept=still_a_start)
+    except ValueError:
+        return None
+
+
 def replay_once(job: ReplayJob) -> bool | None:
     """(task, library path, action a, copy c, seed[, start b]) -> did the replay succeed; None: no
     perturbation. b (default a): the segment whose recorded start is perturbed, e.g. another
     demonstration's of the same step (``benchmarks/cross_start_rates.py``)."""
     from core.benchmark.evaluate import EpisodeConfig
     from core.benchmark.mdp import Transition
-    from core.benchmark.tasks import perturb
-    from core.sim.state import RopeState
     from core.teacher import get_script
 
-    task, library_path, a, c, seed, *start = job
+    task, library_path, a = job[:3]
     seg = _library(library_path).segments[a]
-    start_seg = _library(library_path).segments[start[0] if start else a]
-    config = EpisodeConfig.for_task(task)
-    script = get_script(task)
-    still_a_start = (lambda nodes: script.check(seg.step - 1, nodes)) if seg.step > 0 else None
-    with Transition(config.mdp) as transition:
-        recorded = RopeState.from_array(start_seg.rope_state_l13, link_length=config.mdp.rope.link_length)
-        try:
-            state = perturb(recorded, np.random.default_rng([seed, a, c]), transition.world(), keep_crossings=True,
-                            accept=still_a_start)
-        except ValueError:
+    with Transition(EpisodeConfig.for_task(task).mdp) as transition:
+        state = replay_start(job, transition)
+        if state is None:
             return None
         out = transition(state, seg)
-    return out.failure is None and script.check(seg.step, out.next_state.nodes())
+    return out.failure is None and get_script(task).check(seg.step, out.next_state.nodes())
 
 
 def measure_replay_rates(task: str, library_path: str | Path, *, copies: int, executor: Executor, seed: int = 0,
@@ -170,5 +185,6 @@ def measure_replay_rates(task: str, library_path: str | Path, *, copies: int, ex
     return ReplayRates(task, counts, copies, seed, library_fingerprint(library), provenance)
 
 
-__all__ = ["ReplayJob", "ReplayRates", "ReplayRatesUnavailable", "library_fingerprint", "measure_replay_rates",
+__all__ = ["ReplayJob", "ReplayRates", "ReplayRatesUnavailable",
+           "replay_start", "library_fingerprint", "measure_replay_rates",
            "read_replay_rates", "replay_once", "shipped_replay_rates", "write_replay_rates"]

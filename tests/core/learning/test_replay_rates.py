@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from core.benchmark.mdp import MDPParams, observe
+from core.benchmark.mdp import MDPParams, Transition, observe
 from core.demos.library import DemoLibrary
 from core.learning.features import FeatureExtractor
 from core.learning.replay_rates import (
@@ -16,9 +16,12 @@ from core.learning.replay_rates import (
     library_fingerprint,
     measure_replay_rates,
     read_replay_rates,
+    replay_once,
+    replay_start,
     write_replay_rates,
 )
 from core.parallel.executor import make_executor
+from core.sim.state import RopeState
 from tests.core.tiny_library import start_of, tiny_library  # noqa: F401
 
 
@@ -64,6 +67,21 @@ def test_rates_of_another_library_and_other_files_are_refused(tiny_library: Demo
     (tmp_path / "other.json").write_text('{"format": "knotlab-labels"}')
     with pytest.raises(ValueError, match="not a replay-rates file"):
         read_replay_rates(tmp_path / "other.json")
+
+
+def test_a_replay_can_start_from_another_segments_start(tiny_library: DemoLibrary,  # noqa: F811
+                                                         tiny_library_path: Path) -> None:
+    path = str(tiny_library_path)
+    assert replay_once(("overhand", path, 0, 0, 0, 0)) == replay_once(("overhand", path, 0, 0, 0))  # its own
+    with Transition(MDPParams()) as transition:
+        own = replay_start(("overhand", path, 0, 0, 0), transition)
+        other = replay_start(("overhand", path, 0, 0, 0, 1), transition)  # the start of the second step
+    assert own is not None and other is not None
+
+    def distance(state: RopeState, k: int) -> float:  # mean node distance to segment k's recorded start
+        return float(np.linalg.norm(state.nodes() - start_of(tiny_library, k).nodes(), axis=1).mean())
+
+    assert distance(own, 0) < distance(own, 1) and distance(other, 1) < distance(other, 0)
 
 
 def test_the_replay_feature_is_the_action_rate(tiny_library: DemoLibrary) -> None:  # noqa: F811
