@@ -61,8 +61,8 @@ def main() -> None:
         sys.exit(f"step {args.step} has {len(mine)} demonstration segments: nothing to cross")
     jobs = []
     for a in mine:
+        others = [b for b in mine if library.segments[b].demo != library.segments[a].demo]
         for c in range(args.copies):
-            others = [b for b in mine if library.segments[b].demo != library.segments[a].demo]
             b = others[int(np.random.default_rng([args.seed, a, c]).integers(len(others)))]
             jobs.append((args.task, library_path, a, c, args.seed, b))
     results: list[bool | None] = [None] * len(jobs)

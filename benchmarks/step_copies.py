@@ -16,19 +16,17 @@ import argparse
 import sys
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def main() -> None:
     from core.benchmark.evaluate import EpisodeConfig
     from core.benchmark.mdp import Transition
-    from core.benchmark.tasks import TASKS, perturb
+    from core.benchmark.tasks import TASKS
     from core.datasets import data_path
     from core.demos.library import read_library
+    from core.learning.replay_rates import replay_start
     from core.sim.params import GripperParams
-    from core.sim.state import RopeState
     from core.teacher import get_script
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -41,21 +39,18 @@ def main() -> None:
     if not 0 < args.step < script.n_steps:
         sys.exit(f"--step {args.step}: give a step after the first, below {script.n_steps}")
     forces = [float(f) for f in args.forces.split(",")]
-    library = read_library(data_path(TASKS[args.task].library_file))
-    config = EpisodeConfig.for_task(args.task)
+    library_path = str(data_path(TASKS[args.task].library_file))
+    library = read_library(library_path)
     drawn = kept = 0
     did = dict.fromkeys(forces, 0)
-    with Transition(config.mdp) as transition:
+    with Transition(EpisodeConfig.for_task(args.task).mdp) as transition:
         world = transition.world()
         for a, seg in enumerate(library.segments):
             if seg.step != args.step:
                 continue
-            start = RopeState.from_array(seg.rope_state_l13, link_length=config.mdp.rope.link_length)
             for c in range(args.copies):
-                world.gripper = GripperParams()  # the perturbation settles with the default grip, as ever
-                try:
-                    state = perturb(start, np.random.default_rng([0, a, c]), world, keep_crossings=True)
-                except ValueError:
+                state = replay_start((args.task, library_path, a, c, 0), transition, keep_step_before=False)
+                if state is None:
                     continue
                 drawn += 1
                 if not script.check(args.step - 1, state.nodes()):

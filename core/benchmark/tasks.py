@@ -171,7 +171,8 @@ def perturb(state: RopeState, rng: np.random.Generator, world: RopeWorld, *,
         new = state_from_nodes(nodes, n_links=rope.n_links, link_length=rope.link_length, radius=rope.radius,
                                table_top=table.top)
         settled = settle_state(world, new)
-        if world.on_table() and crossing_count(settled.nodes()) == want and (accept is None or accept(settled.nodes())):
+        settled_nodes = settled.nodes()
+        if world.on_table() and crossing_count(settled_nodes) == want and (accept is None or accept(settled_nodes)):
             return settled
     raise ValueError(f"no valid perturbation in {params.max_tries} draws")
 

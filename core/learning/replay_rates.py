@@ -124,9 +124,10 @@ def _library(path: str) -> DemoLibrary:
 ReplayJob = tuple[str, str, int, int, int] | tuple[str, str, int, int, int, int]
 
 
-def replay_start(job: ReplayJob, transition: Transition) -> RopeState | None:
+def replay_start(job: ReplayJob, transition: Transition, *, keep_step_before: bool = True) -> RopeState | None:
     """The perturbed copy that ``replay_once`` transfers onto, settled in ``transition``'s world; None:
-    none found."""
+    none found. ``keep_step_before=False``: the copy as drawn before it had to pass the teacher's check
+    of the step before (only its crossing count kept; ``benchmarks/step_copies.py``)."""
     from core.benchmark.tasks import perturb
     from core.sim.state import RopeState
     from core.teacher import get_script
@@ -135,7 +136,7 @@ def replay_start(job: ReplayJob, transition: Transition) -> RopeState | None:
     step = _library(library_path).segments[a].step
     recorded_seg = _library(library_path).segments[start[0] if start else a]
     script = get_script(task)
-    still_a_start = (lambda nodes: script.check(step - 1, nodes)) if step > 0 else None
+    still_a_start = (lambda nodes: script.check(step - 1, nodes)) if step > 0 and keep_step_before else None
     recorded = RopeState.from_array(recorded_seg.rope_state_l13, link_length=transition.params.rope.link_length)
     try:
         return perturb(recorded, np.random.default_rng([seed, a, c]), transition.world(), keep_crossings=True,
