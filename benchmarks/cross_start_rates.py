@@ -3,9 +3,9 @@
     python benchmarks/cross_start_rates.py --task figure_eight --step 0 --copies 10 --workers 2 [--episodes E.json ...]
 
 For each library segment a of ``--step`` and copy c, another demonstration's segment b of the same step
-is drawn (``np.random.default_rng([seed, a, c])``), b's recorded start is perturbed as the replay rates
-perturb a's own (``core.learning.replay_rates.replay_once``), and a is transferred onto it. Prints per
-segment the shipped own-start rate and this cross-start rate. With ``--episodes`` (``knotlab eval
+is drawn, b's recorded start is perturbed as the replay rates perturb a's own, and a is transferred onto
+it (``core.learning.replay_rates.replay_jobs(starts="others")``, the draws of the shipped cross-start
+rates). Prints per segment the shipped own-start rate and this cross-start rate. With ``--episodes`` (``knotlab eval
 --json`` files), also how often each segment did the step when an episode took it as its first action
 (``--step 0`` only), and the correlation of both rates with that over the segments taken at least 3 times.
 """
@@ -41,7 +41,7 @@ def main() -> None:
     from core.benchmark.tasks import TASKS
     from core.datasets import data_path
     from core.demos.library import read_library
-    from core.learning.replay_rates import replay_once, shipped_replay_rates
+    from core.learning.replay_rates import replay_jobs, run_replays, shipped_replay_rates
     from core.parallel.executor import make_executor
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -59,23 +59,15 @@ def main() -> None:
     mine = [a for a, seg in enumerate(library.segments) if seg.step == args.step and seg.kind == "demo"]
     if len(mine) < 2:
         sys.exit(f"step {args.step} has {len(mine)} demonstration segments: nothing to cross")
-    jobs = []
-    for a in mine:
-        others = [b for b in mine if library.segments[b].demo != library.segments[a].demo]
-        for c in range(args.copies):
-            b = others[int(np.random.default_rng([args.seed, a, c]).integers(len(others)))]
-            jobs.append((args.task, library_path, a, c, args.seed, b))
-    results: list[bool | None] = [None] * len(jobs)
+    jobs = replay_jobs(args.task, library_path, copies=args.copies, seed=args.seed, starts="others", actions=mine)
     with make_executor(kind="local", workers=args.workers) as executor:
-        for i, ok in executor.map(replay_once, jobs):
-            results[i] = ok
+        counts = run_replays(jobs, executor)
     own = shipped_replay_rates(args.task).counts
     episodes = first_action_outcomes(args.episodes, args.task) if args.episodes else {}
     rows: list[tuple[str, tuple[int, int], tuple[int, int], list[int]]] = []  # name, own, cross, first action
-    for k, a in enumerate(mine):
+    for a in mine:
         name = library.names[a]
-        got = results[k * args.copies:(k + 1) * args.copies]
-        cross = (sum(r is True for r in got), sum(r is not None for r in got))
+        cross = counts.get(a, (0, 0))
         used = episodes.get(name, [0, 0])
         rows.append((name, own[name], cross, used))
         print(f"{name}: own {own[name][0]}/{own[name][1]}, cross {cross[0]}/{cross[1]}"

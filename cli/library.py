@@ -26,14 +26,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     info = sub.add_parser("info", help="segments per step, sizes and provenance of a library file")
     info.add_argument("file", type=Path)
     info.set_defaults(func=_info)
-    rates = sub.add_parser("replay-rates", help="replay every segment on perturbed copies of its start "
-                                                "(the bias_cost_replay feature's input)")
+    rates = sub.add_parser("replay-rates", help="replay every segment on perturbed copies of a start of its step "
+                                                "(the bias_cost_replay and bias_cost_cross_start features' input)")
     rates.add_argument("--task", required=True, choices=["overhand", "figure_eight"])
     rates.add_argument("--library", help="library HDF5 (default: the task's shipped one)")
     rates.add_argument("--copies", type=int, default=10, help="perturbed copies per segment (default 10)")
     rates.add_argument("--seed", type=int, default=0)
+    rates.add_argument("--starts", choices=["own", "others"], default="own",
+                       help="own: the segment's recorded start; others: other demonstrations' starts of its step")
     rates.add_argument("--out", type=Path, required=True,
-                       help="JSON (the shipped file the features read: core/data/<task>_replay_rates.json)")
+                       help="JSON (the shipped files the features read: core/data/<task>_replay_rates.json, "
+                            "<task>_cross_start_rates.json)")
     rates.add_argument("--workers", type=int, default=2)
     common.add_executor_options(rates)
     rates.set_defaults(func=_replay_rates)
@@ -108,11 +111,11 @@ def _replay_rates(args: argparse.Namespace) -> int:
             bar.update(done - bar.n)
 
         rates = measure_replay_rates(args.task, library_path, copies=args.copies, seed=args.seed,
-                                     executor=executor, progress=progress)
+                                     starts=args.starts, executor=executor, progress=progress)
         bar.close()
     write_replay_rates(rates, args.out)
     done = sum(c[0] for c in rates.counts.values())
     replays = sum(c[1] for c in rates.counts.values())
-    print(f"wrote {args.out}: {len(rates.counts)} segments x {args.copies} copies; {done} of {replays} replays "
-          f"did their step ({time.perf_counter() - t0:.0f} s)")
+    print(f"wrote {args.out}: {len(rates.counts)} segments x {args.copies} copies of {args.starts} starts; "
+          f"{done} of {replays} replays did their step ({time.perf_counter() - t0:.0f} s)")
     return 0

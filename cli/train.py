@@ -16,8 +16,9 @@ def train_model_file(task: str, library_path: str, labels_path: Path, feature_se
                      margins: str = "trajectory") -> Path:
     """Fit on the labels of ``task`` in ``labels_path`` (``subset``: of their executions) and save to ``out``."""
     from core.demos.library import read_library
+    from core.learning.features import replay_rate_starts
     from core.learning.labels import read_label_attrs, read_labels
-    from core.learning.replay_rates import ReplayRatesUnavailable
+    from core.learning.replay_rates import SHIPPED_FILE, ReplayRatesUnavailable
     from core.learning.training import TrainConfig, train_model
     from core.provenance import sha256_file
 
@@ -54,8 +55,10 @@ def train_model_file(task: str, library_path: str, labels_path: Path, feature_se
                                         "library": library_path, "library_sha256": library_sha,
                                         "subset": subset})
     except ReplayRatesUnavailable as error:
+        starts = replay_rate_starts(feature_set) or "own"  # only rate feature sets raise this
         raise CliError(f"{feature_set} needs the library's replay rates ({error}); make them with `knotlab "
-                       f"library replay-rates --task {task} --out core/data/{task}_replay_rates.json`") from None
+                       f"library replay-rates --task {task} --starts {starts} --out "
+                       f"core/data/{SHIPPED_FILE[starts].format(task=task)}`") from None
     finally:
         if bar is not None:
             bar.close()
@@ -94,7 +97,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--features", default="bias_cost",
                    help="bias_cost, bias_cost_components, bias_cost_ee, bias_cost_landmarks, "
                         "bias_cost_action_landmarks (landmarks per action), "
-                        "bias_cost_replay (the library's replay rates), all")
+                        "bias_cost_replay (the library's replay rates), "
+                        "bias_cost_cross_start (its cross-start replay rates), all")
     p.add_argument("--C", type=float, default=100.0)
     p.add_argument("--D", type=float, default=1.0)
     p.add_argument("--labels", help="labels HDF5 (default runs/<task>/labels.h5)")

@@ -292,11 +292,14 @@ def test_replay_rates_refuse_bad_options(tmp_path: Path, capsys: pytest.CaptureF
     assert "no library file" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize(("feature_set", "starts"), [("bias_cost_replay", "own"), ("bias_cost_cross_start", "others")])
 def test_training_on_replay_rates_of_another_library_is_refused(tiny_library_path: Path, tmp_path: Path,
-                                                                capsys: pytest.CaptureFixture[str]) -> None:
+                                                                capsys: pytest.CaptureFixture[str],
+                                                                feature_set: str, starts: str) -> None:
     labels = Path(__file__).resolve().parents[1] / "docs/results/overhand/labels.h5"
-    code = main(["train", "--task", "overhand", "--library", str(tiny_library_path), "--features", "bias_cost_replay",
+    code = main(["train", "--task", "overhand", "--library", str(tiny_library_path), "--features", feature_set,
                  "--labels", str(labels), "--out", str(tmp_path / "m.json")])
     assert code == 2
-    assert "bias_cost_replay needs the library's replay rates" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert f"{feature_set} needs the library's replay rates" in err and f"--starts {starts}" in err
     assert not (tmp_path / "m.json").exists()

@@ -20,6 +20,9 @@ Features, concatenated in this order (``FeatureExtractor.feature_names`` names e
   copies of its own start from which its transfer does its step, less the mean rate of its step's
   segments (``core.learning.replay_rates``): a reliability known for every action, where labels
   cover few.
+- ``cross_start`` (1, feature set ``bias_cost_cross_start``): the same from perturbed copies of *other*
+  demonstrations' starts of the step (cross-start rates): how well the action transfers, not how well it
+  repeats itself.
 - ``landmark[k]`` (K, feature sets ``*_landmarks``): ``exp(-r(s, l_k) / bandwidth)`` for the cheap
   registration cost of landmark cloud l_k onto the state's cloud, normalised to sum 1, identical for
   every action (it cancels in margins but not in Bellman and failure constraints across states).
@@ -55,8 +58,9 @@ from core.registration.registrar import CHEAP, COMPONENT_NAMES, BatchRegistrar, 
 from core.registration.transfer import closing_positions
 
 FeatureSetName = Literal["bias_cost", "bias_cost_components", "bias_cost_ee", "bias_cost_landmarks",
-                         "bias_cost_action_landmarks", "bias_cost_replay", "all"]
-Block = Literal["components", "ee", "landmarks", "action_landmarks", "replay"]
+                         "bias_cost_action_landmarks", "bias_cost_replay", "bias_cost_cross_start", "all"]
+Block = Literal["components", "ee", "landmarks", "action_landmarks", "replay", "cross_start"]
+RATE_BLOCKS: dict[str, Literal["own", "others"]] = {"replay": "own", "cross_start": "others"}  # block -> starts
 FEATURE_SETS: dict[str, frozenset[Block]] = {  # name -> the blocks after bias and cost
     "bias_cost": frozenset(),
     "bias_cost_components": frozenset({"components"}),
@@ -64,6 +68,7 @@ FEATURE_SETS: dict[str, frozenset[Block]] = {  # name -> the blocks after bias a
     "bias_cost_landmarks": frozenset({"landmarks"}),
     "bias_cost_action_landmarks": frozenset({"landmarks", "action_landmarks"}),
     "bias_cost_replay": frozenset({"replay"}),
+    "bias_cost_cross_start": frozenset({"cross_start"}),
     "all": frozenset({"ee", "landmarks"}),
 }
 
@@ -78,8 +83,10 @@ def uses_landmarks(feature_set: str) -> bool:
     return "landmarks" in FEATURE_SETS[check_feature_set(feature_set)]
 
 
-def uses_replay_rates(feature_set: str) -> bool:
-    return "replay" in FEATURE_SETS[check_feature_set(feature_set)]
+def replay_rate_starts(feature_set: str) -> Literal["own", "others"] | None:
+    """Which replay rates the feature set's rate column holds (``core.learning.replay_rates``); None: none."""
+    blocks = FEATURE_SETS[check_feature_set(feature_set)]
+    return next((starts for block, starts in RATE_BLOCKS.items() if block in blocks), None)
 
 
 def cloud_key(cloud_n3: np.ndarray) -> str:
@@ -190,8 +197,8 @@ class StateAnalysis:
 class FeatureExtractor:
     """phi(s, a) for all actions of ``library`` from a state's cloud; see the module docstring.
 
-    ``feature_set``: one of ``FEATURE_SETS``; landmark sets need ``landmarks``, ``bias_cost_replay`` the
-    actions' ``replay_rate_a`` (A,) (``core.learning.replay_rates``). ``cache_size``:
+    ``feature_set``: one of ``FEATURE_SETS``; landmark sets need ``landmarks``, the replay and cross-start
+    sets the actions' ``replay_rate_a`` (A,) of that kind (``core.learning.replay_rates``). ``cache_size``:
     states whose analysis is kept (LRU). ``parallel``: numba threads in the batch registration.
     """
 
@@ -216,7 +223,8 @@ class FeatureExtractor:
             raise ValueError(f"feature set {feature_set!r} needs landmarks (see sample_landmarks)")
         self.landmarks = landmarks if "landmarks" in blocks else None
         self.replay_rate_a = None
-        if "replay" in blocks:
+        self.rate_block = next((block for block in RATE_BLOCKS if block in blocks), None)
+        if self.rate_block is not None:
             if replay_rate_a is None:
                 raise ValueError(f"feature set {feature_set!r} needs replay rates (core.learning.replay_rates)")
             self.replay_rate_a = np.asarray(replay_rate_a, dtype=np.float64)
@@ -257,8 +265,8 @@ class FeatureExtractor:
             names.extend(f"component[{c}]" for c in COMPONENT_NAMES)
         if self.use_ee:
             names.append("ee")
-        if self.replay_rate_a is not None:
-            names.append("replay")
+        if self.rate_block is not None:
+            names.append(self.rate_block)
         if self.landmarks is not None:
             names.extend(f"landmark[{k}]" for k in range(len(self.landmarks)))
             if self.use_action_landmarks:
@@ -364,4 +372,4 @@ class FeatureExtractor:
 
 
 __all__ = ["FEATURE_SETS", "FeatureExtractor", "FeatureSetName", "Landmarks", "MarginParams", "StateAnalysis",
-           "check_feature_set", "cloud_key", "sample_landmarks", "uses_landmarks", "uses_replay_rates"]
+           "check_feature_set", "cloud_key", "replay_rate_starts", "sample_landmarks", "uses_landmarks"]

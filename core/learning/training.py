@@ -31,9 +31,9 @@ from core.demos.library import DemoLibrary
 from core.learning.features import (
     FeatureExtractor,
     check_feature_set,
+    replay_rate_starts,
     sample_landmarks,
     uses_landmarks,
-    uses_replay_rates,
 )
 from core.learning.labels import LabelledStep, LabelSet
 from core.learning.mmqe import FailureState, LabelledExecution, LabelledState, MMQEParams
@@ -60,7 +60,7 @@ class TrainConfig:
 def make_extractor(library: DemoLibrary, labels: LabelSet, config: TrainConfig, *,
                    parallel: bool = True) -> FeatureExtractor:
     """The extractor for ``config.feature_set``; landmarks sampled from ``labels``' clouds, replay rates
-    the task's shipped ones (``core/data/<task>_replay_rates.json``)."""
+    the task's shipped ones (``core.learning.replay_rates.shipped_replay_rates``)."""
     landmarks = None
     if uses_landmarks(config.feature_set):
         clouds, names = [], []
@@ -73,10 +73,11 @@ def make_extractor(library: DemoLibrary, labels: LabelSet, config: TrainConfig, 
             names.append(f"failure{k}")
         landmarks = sample_landmarks(clouds, k=config.n_landmarks, seed=config.landmark_seed, source=names)
     replay_rate_a = None
-    if uses_replay_rates(config.feature_set):
+    starts = replay_rate_starts(config.feature_set)
+    if starts is not None:
         from core.learning.replay_rates import shipped_replay_rates
 
-        replay_rate_a = shipped_replay_rates(library.task).centred_for(library)
+        replay_rate_a = shipped_replay_rates(library.task, starts).centred_for(library)
     return FeatureExtractor(library, config.feature_set, landmarks=landmarks, replay_rate_a=replay_rate_a,
                             parallel=parallel)
 

@@ -264,13 +264,15 @@ def test_info_reports_counts(task, capsys):
         assert f"{kind:8s} step {step}: {n:4d} segments" in out
 
 
-@pytest.mark.parametrize("task", SHIPPED)
-def test_shipped_replay_rates_belong_to_the_shipped_library(task):
-    """The replay rates (the bias_cost_replay feature's input) were measured on the shipped library."""
+@pytest.mark.parametrize(("task", "starts"), [(task, "own") for task in SHIPPED] + [("figure_eight", "others")])
+def test_shipped_replay_rates_belong_to_the_shipped_library(task, starts):
+    """The replay rates (the bias_cost_replay and bias_cost_cross_start features' input) were measured on
+    the shipped library."""
     from core.learning.replay_rates import shipped_replay_rates
     from core.provenance import sha256_file
 
-    rates = shipped_replay_rates(task)
+    rates = shipped_replay_rates(task, starts)
+    assert rates.starts == starts
     lib = _library(task)
     assert rates.task == task
     assert rates.provenance["library_sha256"] == sha256_file(data_path(TASKS[task].library_file))

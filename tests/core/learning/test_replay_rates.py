@@ -3,19 +3,21 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from core.benchmark.mdp import MDPParams, Transition, observe
-from core.demos.library import DemoLibrary
+from core.demos.library import DemoLibrary, write_library
 from core.learning.features import FeatureExtractor
 from core.learning.replay_rates import (
     ReplayRates,
     library_fingerprint,
     measure_replay_rates,
     read_replay_rates,
+    replay_jobs,
     replay_once,
     replay_start,
     write_replay_rates,
@@ -84,15 +86,45 @@ def test_a_replay_can_start_from_another_segments_start(tiny_library: DemoLibrar
     assert distance(own, 0) < distance(own, 1) and distance(other, 1) < distance(other, 0)
 
 
-def test_the_replay_feature_is_the_action_rate(tiny_library: DemoLibrary) -> None:  # noqa: F811
+def test_cross_start_replays_perturb_other_demonstrations_starts_of_the_step(
+        tiny_library: DemoLibrary, tmp_path: Path) -> None:  # noqa: F811
+    path = tmp_path / "two_demos.h5"
+    second = [dataclasses.replace(seg, name=seg.name.replace("demo0", "demo1"), demo=1)
+              for seg in tiny_library.segments]
+    write_library(DemoLibrary(task="overhand", segments=list(tiny_library.segments) + second), path)
+    jobs = replay_jobs("overhand", str(path), copies=3, starts="others")
+    n = len(tiny_library)
+    assert [job[2] for job in jobs] == [a for a in range(2 * n) for _ in range(3)]
+    for _, _, a, _, _, b in jobs:  # b: the same step of the other demonstration
+        assert (b % n, b // n) == (a % n, 1 - a // n)
+    assert jobs == replay_jobs("overhand", str(path), copies=3, starts="others")
+    assert all(len(job) == 5 for job in replay_jobs("overhand", str(path), copies=3))  # own: b = a
+
+
+def test_an_action_without_other_starts_gets_no_cross_start_rate(tiny_library: DemoLibrary,  # noqa: F811
+                                                                 tiny_library_path: Path, tmp_path: Path) -> None:
+    with make_executor(kind="local", workers=1) as executor:  # one demonstration: no other starts, no replay
+        rates = measure_replay_rates("overhand", tiny_library_path, copies=2, starts="others", executor=executor)
+    assert rates.starts == "others" and set(rates.counts.values()) == {(0, 0)}
+    write_replay_rates(rates, tmp_path / "cross.json")
+    assert read_replay_rates(tmp_path / "cross.json") == rates
+    np.testing.assert_array_equal(rates.rates_for(tiny_library), 0.0)
+    with pytest.raises(ValueError, match="unknown starts"):
+        measure_replay_rates("overhand", tiny_library_path, copies=1, starts="mine", executor=executor)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(("feature_set", "column"), [("bias_cost_replay", "replay"),
+                                                      ("bias_cost_cross_start", "cross_start")])
+def test_the_replay_feature_is_the_action_rate(tiny_library: DemoLibrary,  # noqa: F811
+                                               feature_set: str, column: str) -> None:
     rate_a = np.linspace(0.0, 1.0, len(tiny_library))
-    ex = FeatureExtractor(tiny_library, "bias_cost_replay", replay_rate_a=rate_a)
+    ex = FeatureExtractor(tiny_library, feature_set, replay_rate_a=rate_a)
     phi = ex.state_features(observe(start_of(tiny_library, 0), MDPParams()))
-    assert ex.feature_names[-1] == "replay"
+    assert ex.feature_names[-1] == column
     np.testing.assert_array_equal(phi[:, -1], rate_a)
     again = FeatureExtractor.from_spec(tiny_library, ex.spec())
     np.testing.assert_array_equal(again.replay_rate_a, rate_a)
     with pytest.raises(ValueError, match="replay rates"):
-        FeatureExtractor(tiny_library, "bias_cost_replay")
+        FeatureExtractor(tiny_library, feature_set)
     with pytest.raises(ValueError, match="one per action"):
-        FeatureExtractor(tiny_library, "bias_cost_replay", replay_rate_a=rate_a[:-1])
+        FeatureExtractor(tiny_library, feature_set, replay_rate_a=rate_a[:-1])
