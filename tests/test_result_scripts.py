@@ -1,4 +1,5 @@
-"""The analysis scripts under scripts/: paired comparison of two evaluations, label cost ranks, step chains."""
+"""The analysis scripts under scripts/: paired comparison of two evaluations, label cost ranks, step chains,
+the learnt weight of a rate column."""
 
 from __future__ import annotations
 
@@ -77,3 +78,22 @@ def test_step_chain_follows_episodes_while_they_do_the_steps_in_order() -> None:
                 ("demo3-seg02", 3, "unknot", None)),                                   # the thread did not tie
     ]
     assert chain.chain_counts(episodes, "figure_eight") == [(4, 4, 3), (3, 2, 2), (2, 2, 1)]
+
+
+@pytest.mark.slow
+def test_rate_weight_reads_the_learnt_weight_and_moves_choices_towards_the_rate(
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    import re
+
+    module = _script("rate_weight")
+    monkeypatch.setattr(sys, "argv", ["rate_weight.py", "--task", "figure_eight", "--n", "5", "--scales", "1,30",
+                                      "--extra", "0,5"])
+    module.main()
+    out = capsys.readouterr().out
+    assert re.search(r"scale 1: weight -?\d\.\d{3}, effective", out) and "scale 30:" in out
+    # for one Q-function, more weight on the rate can only pick actions with a higher rate
+    rates = [float(r) for r in re.findall(r"mean centred rate of the first action ([+-]\d\.\d{3})", out)]
+    assert len(rates) == 2 and rates[1] >= rates[0]
+    monkeypatch.setattr(sys, "argv", ["rate_weight.py", "--features", "bias_cost"])
+    with pytest.raises(SystemExit, match="has no rate column"):
+        module.main()
