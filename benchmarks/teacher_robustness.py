@@ -5,9 +5,10 @@
 Starts: the straight rope with the nominal parameters, then the first ``--demos`` shipped
 demonstrations' starts (``demo{d}-seg00``) with the parameters recorded for them in the library.
 Copy c of start s adds Gaussian noise of ``--sigma-mm`` to every node (``np.random.default_rng([seed,
-s, c])``, rebuilt through ``state_from_nodes``, as ``benchmarks/outcome_stability.py``) and runs the
-whole script from it. Issue 17 asks for at least 9 of 10 copies tied from every start. Prints per start
-the copies tied and where the others stopped, then the total with a 95% Wilson interval.
+s, c])``, rebuilt through ``state_from_nodes``: ``core.teacher.robustness``) and runs the whole script
+from it (a library built with ``--robust-copies`` drew its own copies with other keys). Issue 17 asks
+for at least 9 of 10 copies tied from every start. Prints per start the copies tied and where the
+others stopped, then the total with a 95% Wilson interval.
 """
 
 from __future__ import annotations
@@ -38,14 +39,13 @@ def _as_params(script: Any, recorded: dict[str, Any] | None) -> Any:
 
 
 def _one(job: Job) -> tuple[int, str, bool, str | None, float]:
-    import numpy as np
-
     from core.benchmark.tasks import TASKS, straight_state
     from core.datasets import data_path
     from core.demos.library import read_library
-    from core.sim.state import RopeState, state_from_nodes
+    from core.sim.state import RopeState
     from core.sim.world import RopeWorld
-    from core.teacher import get_script, run_script
+    from core.teacher import get_script
+    from core.teacher.robustness import run_from_copy
 
     task, s, name, c, sigma, seed = job
     script = get_script(task)
@@ -58,11 +58,8 @@ def _one(job: Job) -> tuple[int, str, bool, str | None, float]:
         seg = library.segments[library.index(f"{name}-seg00")]
         start = RopeState.from_array(seg.rope_state_l13, link_length=rope.link_length)
         params = _as_params(script, library.generator["params"][name])
-    rng = np.random.default_rng([seed, s, c])
-    nodes = start.nodes() + rng.normal(0.0, sigma, size=(rope.n_nodes, 3))
-    copy = state_from_nodes(nodes, n_links=rope.n_links, link_length=rope.link_length, radius=rope.radius)
     with RopeWorld(rope) as world:
-        run = run_script(script, params, copy, world)
+        run = run_from_copy(script, params, start, world, key=(seed, s), copy=c, sigma=sigma)
     return s, name, run.success, run.error, time.perf_counter() - t0
 
 

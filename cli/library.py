@@ -21,6 +21,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     build.add_argument("--workers", type=int, default=2)
     build.add_argument("--demos", type=int, default=None, help="number of demonstrations (default: the task's)")
     build.add_argument("--recoveries", type=int, default=None, help="number of recoveries (default: the task's)")
+    build.add_argument("--robust-copies", type=int, default=None,
+                       help="keep a demonstration only if its recipe also ties from --robust-ties of this many "
+                            "copies of its start moved by 0.2 mm (default: the task's, 0 = no check)")
+    build.add_argument("--robust-ties", type=int, default=None, help="default: all --robust-copies")
     common.add_executor_options(build)
     build.set_defaults(func=_build)
     info = sub.add_parser("info", help="segments per step, sizes and provenance of a library file")
@@ -59,6 +63,14 @@ def _build(args: argparse.Namespace) -> int:
         spec = dataclasses.replace(spec, n_recoveries=args.recoveries)
     if spec.n_demos < 1 or spec.n_recoveries < 0:
         raise CliError("--demos must be >= 1 and --recoveries >= 0")
+    if args.robust_copies is not None or args.robust_ties is not None:
+        copies = spec.robust_copies if args.robust_copies is None else args.robust_copies
+        ties = copies if args.robust_ties is None else args.robust_ties
+        if copies < 0:
+            raise CliError(f"--robust-copies must be >= 0, got {copies}")
+        if not 0 <= ties <= copies:
+            raise CliError(f"--robust-ties must be within 0..--robust-copies ({copies}), got {ties}")
+        spec = dataclasses.replace(spec, robust_copies=copies, robust_ties=ties)
     t0 = time.perf_counter()
     report = BuildReport()
     with common.open_executor(args) as executor:

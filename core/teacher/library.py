@@ -3,7 +3,11 @@
 1. *Demonstrations*: attempt a = 0, 1, ... draws a start state (``core.teacher.starts``) and the
    teacher's parameters from ``np.random.default_rng(attempt_seed(seed, a))`` and runs the script;
    the first ``n_demos`` successful attempts (in attempt order) become ``demo{K}-seg{NN}``, one
-   segment per step. Attempts run in parallel (on a ``core.parallel`` executor) in chunks; results
+   segment per step. With ``robust_copies`` > 0 an attempt is kept only if the script, with the
+   attempt's parameters, also ties from at least ``robust_ties`` of ``robust_copies`` copies of its
+   start moved by ``robust_sigma`` (``core.teacher.robustness``, key ``(attempt seed, ROBUST_KEY)``):
+   a recipe that only ties from its exact start makes a demonstration that transfers poorly.
+   Attempts run in parallel (on a ``core.parallel`` executor) in chunks; results
    are used in attempt order, never in completion order, so the library does not depend on the
    worker count or the executor.
 2. *Recoveries* (tasks with ``n_recoveries > 0``): attempt r (generator ``recovery_seed(seed, r)``)
@@ -32,6 +36,7 @@ from core.parallel.executor import Executor, make_executor
 from core.sim.state import RopeState
 from core.teacher import get_script
 from core.teacher.base import ScriptRun, StepRecord, params_dict, run_script
+from core.teacher.robustness import ROBUST_SIGMA, copies_tied
 from core.teacher.starts import DEFAULT_STARTS, StartParams, start_state
 
 # 2: faster teacher motions (the overhand 3x, figure-eight free moves and pulls 3x); 3: the figure-eight
@@ -50,6 +55,14 @@ class LibrarySpec:
     max_attempts: int = 400
     max_recovery_attempts: int = 300
     starts: StartParams = field(default_factory=lambda: DEFAULT_STARTS)
+    robust_copies: int = 0  # 0: no robustness check
+    robust_ties: int = 0
+    robust_sigma: float = ROBUST_SIGMA
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.robust_ties <= self.robust_copies:
+            raise ValueError(f"robust_ties must be within 0..robust_copies ({self.robust_copies}), "
+                             f"got {self.robust_ties}")
 
 
 # overhand: 45 demonstrations x 3 steps + 4 recoveries (2-3 segments each) ~ the paper's 148; figure-eight: 22 x 4 = 88.
@@ -63,6 +76,9 @@ def attempt_seed(seed: int, attempt: int) -> int:
     return int(np.random.SeedSequence([seed, attempt]).generate_state(1)[0])
 
 
+ROBUST_KEY = 17  # second element of the robustness copies' key (the benchmark's keys start with its --seed)
+
+
 def recovery_seed(seed: int, attempt: int) -> int:
     return int(np.random.SeedSequence([seed, 1 << 20, attempt]).generate_state(1)[0])
 
@@ -74,6 +90,13 @@ def recovery_seed(seed: int, attempt: int) -> int:
 def run_demo_attempt(task: str, demo_seed: int, *, starts: StartParams = DEFAULT_STARTS,
                      world: Any = None) -> tuple[ScriptRun, dict[str, Any]]:
     """Regenerate one demonstration attempt from its seed: (run, teacher parameters)."""
+    run, params, _ = _attempt(task, demo_seed, starts=starts, world=world)
+    return run, params_dict(params)
+
+
+def _attempt(task: str, demo_seed: int, *, starts: StartParams, world: Any = None,
+             robust: tuple[int, int, float] = (0, 0, ROBUST_SIGMA)) -> tuple[ScriptRun, Any, tuple[int, int] | None]:
+    """(run, parameters, (copies tied, copies run) of the robustness check or None) of one attempt."""
     from core.sim.world import RopeWorld
 
     script = get_script(task)
@@ -83,16 +106,24 @@ def run_demo_attempt(task: str, demo_seed: int, *, starts: StartParams = DEFAULT
         rng = np.random.default_rng(demo_seed)
         start = start_state(script.rope, rng, w, params=starts)
         params = script.sample_params(rng)
-        return run_script(script, params, start, w), params_dict(params)
+        run = run_script(script, params, start, w)
+        copies, need, sigma = robust
+        if not (run.success and copies):
+            return run, params, None
+        return run, params, copies_tied(script, params, start, w, copies=copies, need=need,
+                                        key=(demo_seed, ROBUST_KEY), sigma=sigma)
     finally:
         if own:
             w.close()
 
 
-def _demo_job(job: tuple[str, int, StartParams]) -> tuple[int, bool, str | None, list[StepRecord], dict[str, Any]]:
-    task, demo_seed, starts = job
-    run, params = run_demo_attempt(task, demo_seed, starts=starts)
-    return demo_seed, run.success, run.error, _light(run.records) if run.success else [], params
+DemoResult = tuple[int, bool, str | None, list[StepRecord], dict[str, Any], tuple[int, int] | None]
+
+
+def _demo_job(job: tuple[str, int, StartParams, tuple[int, int, float]]) -> DemoResult:
+    task, demo_seed, starts, robust = job
+    run, params, ties = _attempt(task, demo_seed, starts=starts, robust=robust)
+    return demo_seed, run.success, run.error, _light(run.records) if run.success else [], params_dict(params), ties
 
 
 def _light(records: list[StepRecord]) -> list[StepRecord]:
@@ -175,6 +206,8 @@ def build_library(task: str, seed: int, *, spec: LibrarySpec | None = None, work
     report = report if report is not None else BuildReport()
     segments: list[Segment] = []
     demo_params: dict[str, dict[str, Any]] = {}
+    robust_ties: dict[str, list[int]] = {}  # demo -> [copies tied, copies run]
+    robust = (spec.robust_copies, spec.robust_ties, spec.robust_sigma)
     bar = tqdm(total=spec.n_demos + spec.n_recoveries, desc=f"{task} library", unit="demo", disable=not progress)
     n_ok = 0
     attempt = 0
@@ -182,9 +215,9 @@ def build_library(task: str, seed: int, *, spec: LibrarySpec | None = None, work
         if attempt >= spec.max_attempts:
             raise RuntimeError(f"only {n_ok} successful demonstrations in {attempt} attempts")
         chunk = max(2 * workers, int(1.3 * (spec.n_demos - n_ok)) + 1)
-        jobs = [(task, attempt_seed(seed, a), spec.starts) for a in range(attempt, min(attempt + chunk,
-                                                                                          spec.max_attempts))]
-        for demo_seed, ok, error, records, params in _in_order(executor, _demo_job, jobs):
+        jobs = [(task, attempt_seed(seed, a), spec.starts, robust)
+                for a in range(attempt, min(attempt + chunk, spec.max_attempts))]
+        for demo_seed, ok, error, records, params, ties in _in_order(executor, _demo_job, jobs):
             attempt += 1
             report.demo_attempts += 1
             if n_ok >= spec.n_demos:
@@ -193,6 +226,11 @@ def build_library(task: str, seed: int, *, spec: LibrarySpec | None = None, work
                 cause = (error or "?").split(" (")[0]
                 report.demo_failures[cause] = report.demo_failures.get(cause, 0) + 1
                 continue
+            if ties is not None and ties[0] < spec.robust_ties:
+                report.demo_failures["not robust"] = report.demo_failures.get("not robust", 0) + 1
+                continue
+            if ties is not None:
+                robust_ties[f"demo{n_ok}"] = list(ties)
             segments.extend(_segments(task, "demo", n_ok, demo_seed, records))
             demo_params[f"demo{n_ok}"] = params
             n_ok += 1
@@ -220,5 +258,7 @@ def build_library(task: str, seed: int, *, spec: LibrarySpec | None = None, work
     generator = {"version": GENERATOR_VERSION, "spec": asdict(spec), "demo_attempts": report.demo_attempts,
                  "recovery_attempts": report.recovery_attempts, "demo_failures": report.demo_failures,
                  "recovery_notes": report.recovery_notes, "params": demo_params}
+    if spec.robust_copies:
+        generator["robust_ties"] = robust_ties
     return DemoLibrary(task=task, segments=segments, seed=seed, generator=generator, git_revision=git_revision(),
                        created=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"))

@@ -1,0 +1,61 @@
+"""A teacher recipe's robustness (core.teacher.robustness): copies of a start moved by 0.2 mm, and the
+whole script run from them."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from core.benchmark.tasks import straight_state
+from core.sim.world import RopeWorld
+from core.teacher import get_script
+from core.teacher.library import LIBRARY_SPECS, BuildReport, build_library
+from core.teacher.robustness import ROBUST_SIGMA, copies_tied, perturbed_copy
+
+SCRIPT = get_script("overhand")
+# the end swung away from the standing part: no loop forms, step 0's check fails from every copy
+NO_LOOP = dataclasses.replace(SCRIPT.default_params(), cross_xy=(0.6, 0.5), swing_via=((0.3, 0.35),))
+
+
+def test_a_copy_moves_every_node_by_about_sigma_and_depends_only_on_its_key():
+    start = straight_state(SCRIPT.rope)
+    a, b, other = (perturbed_copy(SCRIPT, start, np.random.default_rng(key), ROBUST_SIGMA)
+                   for key in ([3, 0], [3, 0], [3, 1]))
+    moved = np.linalg.norm(a.nodes() - start.nodes(), axis=1)
+    assert 0.5 * ROBUST_SIGMA < float(np.median(moved)) < 3 * ROBUST_SIGMA and float(moved.max()) < 1e-3
+    np.testing.assert_array_equal(a.to_array(), b.to_array())
+    assert not np.array_equal(a.to_array(), other.to_array())
+
+
+def test_a_failing_recipe_stops_at_its_first_miss_when_all_copies_must_tie():
+    with RopeWorld(SCRIPT.rope) as world:
+        start = straight_state(SCRIPT.rope)
+        assert copies_tied(SCRIPT, NO_LOOP, start, world, copies=3, need=3, key=(0,)) == (0, 1)
+        assert copies_tied(SCRIPT, NO_LOOP, start, world, copies=3, need=0, key=(0,)) == (0, 3)
+
+
+@pytest.mark.slow  # two whole overhand ties
+def test_the_nominal_overhand_recipe_ties_from_perturbed_copies():
+    with RopeWorld(SCRIPT.rope) as world:
+        assert copies_tied(SCRIPT, SCRIPT.default_params(), straight_state(SCRIPT.rope), world, copies=2, need=2,
+                           key=(0,)) == (2, 2)
+
+
+@pytest.mark.slow  # ~4 overhand teacher runs
+def test_a_library_build_keeps_only_recipes_that_tie_from_their_copies():
+    spec = dataclasses.replace(LIBRARY_SPECS["overhand"], n_demos=1, n_recoveries=0, robust_copies=1, robust_ties=1)
+    library = build_library("overhand", 5, spec=spec, progress=False, workers=1)
+    assert library.generator["robust_ties"] == {"demo0": [1, 1]}
+    # copies moved by 5 cm per node are no longer the start: every recipe is judged fragile
+    shaken = dataclasses.replace(spec, robust_sigma=0.05, max_attempts=2)
+    report = BuildReport()
+    with pytest.raises(RuntimeError, match="only 0 successful demonstrations in 2 attempts"):
+        build_library("overhand", 5, spec=shaken, progress=False, workers=1, report=report)
+    assert report.demo_failures.get("not robust", 0) >= 1
+
+
+def test_a_spec_cannot_ask_for_more_ties_than_copies():
+    with pytest.raises(ValueError, match="robust_ties must be within 0..robust_copies"):
+        dataclasses.replace(LIBRARY_SPECS["overhand"], robust_copies=2, robust_ties=3)

@@ -1,0 +1,23 @@
+"""``knotlab library build``'s robustness options (cli/library.py): bad values are refused with a message,
+before anything is simulated."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from cli.main import main
+
+
+@pytest.mark.parametrize(("options", "message"), [
+    (["--robust-copies", "2", "--robust-ties", "3"], "--robust-ties must be within 0..--robust-copies (2), got 3"),
+    (["--robust-copies", "-1"], "--robust-copies must be >= 0, got -1"),
+    (["--robust-ties", "1"], "--robust-ties must be within 0..--robust-copies (0), got 1"),  # the task's 0 copies
+])
+def test_library_build_refuses_more_ties_than_copies(options: list[str], message: str, tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "lib.h5"
+    code = main(["library", "build", "--task", "overhand", "--seed", "1", "--out", str(out), *options])
+    assert code == 2 and message in capsys.readouterr().err
+    assert not out.exists()
