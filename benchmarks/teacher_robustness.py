@@ -1,9 +1,11 @@
 """Does the scripted teacher still tie its knot when its start moves by a fraction of a millimetre?
 
     python benchmarks/teacher_robustness.py --task figure_eight --demos 5 --copies 10 --sigma-mm 0.2 [--workers 2]
+        [--library FILE]
 
 Starts: the straight rope with the nominal parameters, then the first ``--demos`` shipped
-demonstrations' starts (``demo{d}-seg00``) with the parameters recorded for them in the library.
+demonstrations' starts (``demo{d}-seg00``) with the parameters recorded for them in the library (the
+task's shipped one unless ``--library``).
 Copy c of start s adds Gaussian noise of ``--sigma-mm`` to every node (``np.random.default_rng([seed,
 s, c])``, rebuilt through ``state_from_nodes``: ``core.teacher.robustness``) and runs the whole script
 from it (a library built with ``--robust-copies`` drew its own copies with other keys). Issue 17 asks
@@ -23,7 +25,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-Job = tuple[str, int, str, int, float, int]  # task, start index, start name, copy, sigma (m), seed
+Job = tuple[str, str, int, str, int, float, int]  # task, library, start index, start name, copy, sigma (m), seed
 
 
 def _as_params(script: Any, recorded: dict[str, Any] | None) -> Any:
@@ -47,14 +49,14 @@ def _one(job: Job) -> tuple[int, str, bool, str | None, float]:
     from core.teacher import get_script
     from core.teacher.robustness import run_from_copy
 
-    task, s, name, c, sigma, seed = job
+    task, library_path, s, name, c, sigma, seed = job
     script = get_script(task)
     rope = script.rope
     t0 = time.perf_counter()
     if name == "straight":
         start, params = straight_state(rope), _as_params(script, None)
     else:
-        library = read_library(data_path(TASKS[task].library_file))
+        library = read_library(library_path or data_path(TASKS[task].library_file))
         seg = library.segments[library.index(f"{name}-seg00")]
         start = RopeState.from_array(seg.rope_state_l13, link_length=rope.link_length)
         params = _as_params(script, library.generator["params"][name])
@@ -71,6 +73,7 @@ def main() -> None:
     ap.add_argument("--sigma-mm", type=float, default=0.2)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--library", default="", help="library HDF5 (default: the task's shipped one)")
     ap.add_argument("--no-straight", action="store_true", help="only the shipped demonstrations' starts")
     args = ap.parse_args()
     from tqdm import tqdm
@@ -79,7 +82,7 @@ def main() -> None:
     from core.parallel.executor import make_executor
 
     names = ([] if args.no_straight else ["straight"]) + [f"demo{d}" for d in range(args.demos)]
-    jobs: list[Job] = [(args.task, s, name, c, args.sigma_mm / 1000.0, args.seed)
+    jobs: list[Job] = [(args.task, args.library, s, name, c, args.sigma_mm / 1000.0, args.seed)
                        for s, name in enumerate(names) for c in range(args.copies)]
     t0 = time.perf_counter()
     with make_executor(kind="local", workers=args.workers) as executor:
