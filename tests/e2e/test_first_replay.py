@@ -188,3 +188,53 @@ def test_model_scores_stay_on_live_rows_and_a_far_pick_is_shown(quiet_server: Li
         return li && li.dataset.status === "done" ? (li.querySelector(".q")?.textContent ?? "none") : false;
     }}""", timeout=30_000).json_value()
     assert q_text == "Q 1.00"
+
+
+def test_a_late_answer_does_not_restart_the_replay_being_scrubbed(quiet_server: LiveServer,
+                                                                 new_page: PageFactory) -> None:
+    """A GET current sent before a candidate finished can arrive after the stream said "done" (CI met this
+    in the keyboard labeling test). The row stays finished, and the next answer saying "done" again does
+    not start the replay the expert is scrubbing over from its first frame."""
+    with quiet_server.api(labeler="alice") as api:
+        assert api.post("/api/labelers", json={"name": "alice"}).status_code in (201, 409)
+        execution_id = api.post("/api/executions", json={"task": "overhand",
+                                                          "initial_state_from": "library_start"}).json()["id"]
+    fake_replay(quiet_server.db_url, execution_id)  # 5 frames
+    answers = {"stale": False, "stale_sent": 0, "fresh_sent": 0}
+
+    def current(route: Any) -> None:
+        data = route.fetch().json()
+        if answers["stale"]:
+            for c in data["candidates"]:
+                if c["segment"] == TINY_SEGMENTS[0]:
+                    c.update(status="running", has_replay=False)
+        answers["stale_sent" if answers["stale"] else "fresh_sent"] += 1
+        route.fulfill(json=data)
+
+    def sent(key: str, more_than: int) -> None:
+        deadline = time.monotonic() + 30
+        while answers[key] <= more_than:
+            assert time.monotonic() < deadline, f"no {key} answer in 30 s: {answers}"
+            page.wait_for_timeout(200)
+
+    page = new_page(labeler="alice")
+    page.route("**/api/viewer?*", lambda route: route.fulfill(json={"enabled": False}))  # the 2-D view is enough
+    page.route(re.compile(r".*/api/executions/\d+/current$"), current)
+    # The stream ends at once and retries in a minute: the page polls GET current every few seconds.
+    page.route(re.compile(r".*/api/executions/\d+/events.*"), lambda route: route.fulfill(
+        status=200, headers={"Content-Type": "text/event-stream"}, body="retry: 60000\n\n"))
+    page.goto(f"{quiet_server.url}/label?execution={execution_id}")
+    expect(page.locator(f"body[data-replay='{TINY_SEGMENTS[0]}']")).to_have_count(1, timeout=30_000)
+    page.keyboard.press("End")
+    page.keyboard.press("ArrowLeft")
+    scrub = page.locator("#scrub")
+    expect(scrub).to_have_value("3")
+    answers["stale"] = True
+    sent("stale_sent", 0)
+    row = page.locator(f'#candidates li[data-segment="{TINY_SEGMENTS[0]}"]')
+    expect(row).to_have_attribute("data-status", "done")
+    answers["stale"] = False
+    sent("fresh_sent", answers["fresh_sent"])
+    page.wait_for_timeout(1000)  # a restarted replay would have played to its last frame by now
+    expect(scrub).to_have_value("3")
+    expect(page.locator(f"body[data-replay='{TINY_SEGMENTS[0]}']")).to_have_count(1)

@@ -291,6 +291,7 @@ function apply(raw) {
   }
   const stepChanged = !previous || previous.stepIndex !== cur.stepIndex || previous.id !== cur.id || previous.status !== cur.status;
   const keepSegment = !stepChanged ? selectedCandidate()?.segment : null;
+  if (!stepChanged) keepFinished(previous, cur);
   state.current = cur;
   state.execution = cur.id;
   if (stepChanged) {
@@ -306,9 +307,17 @@ function apply(raw) {
   }
   render();
   const wasDone = keepSegment && previous.candidates.find((c) => c.segment === keepSegment)?.status === "done";
-  if (keepSegment && !wasDone && selectedCandidate()?.status === "done") playSelected(); // it finished meanwhile
+  if (keepSegment && !wasDone && selectedCandidate()?.status === "done") playSelected({ again: false }); // it finished meanwhile
   autoSelect();
   schedulePoll();
+}
+
+/** A finished simulation is final: an answer sent before it finished (a GET current overtaken by the
+ * stream's "done") must not show it running again, or its next "done" would restart the replay the
+ * expert is scrubbing. */
+function keepFinished(previous, cur) {
+  const finished = new Map(previous.candidates.filter((c) => c.status === "done").map((c) => [c.id, c]));
+  cur.candidates = cur.candidates.map((c) => (c.status !== "done" && finished.has(c.id) ? { ...finished.get(c.id), q: c.q ?? finished.get(c.id).q } : c));
 }
 
 /** A candidate event from the stream: update that one row in place. */
@@ -328,7 +337,7 @@ function applyCandidate(data) {
   next.modelPick = next.modelPick || before.modelPick;
   cur.candidates[i] = next;
   render();
-  if (i === state.selected && before.status !== "done" && cur.candidates[i].status === "done") playSelected();
+  if (i === state.selected && before.status !== "done" && cur.candidates[i].status === "done") playSelected({ again: false });
   autoSelect();
   schedulePoll();
 }
@@ -392,10 +401,12 @@ async function openExecution(id, step = null) {
 
 // ---------------------------------------------------------------- selection and playback
 
-async function playSelected() {
+// again: false when the call is automatic (a simulation finished): leave a replay already on screen as it is.
+async function playSelected({ again = true } = {}) {
   const c = selectedCandidate();
   const cur = state.current;
   if (!c || !cur) return;
+  if (!again && player.isShowing({ execution: cur.id, step: cur.stepIndex, segment: c.segment })) return;
   $(`cand-${state.selected}`)?.scrollIntoView({ block: "nearest" });
   if (c.status !== "done") {
     say(`${c.segment}: simulation ${c.status}`);

@@ -205,6 +205,12 @@ export class Player {
     if (!shown) this.retryShow(token); // the viser client is still connecting
   }
 
+  /** Whether this candidate's replay is loaded (or loading). */
+  isShowing({ execution, step, segment }) {
+    const c = this.current;
+    return Boolean(c && c.execution === execution && c.step === step && c.segment === segment);
+  }
+
   toggle() {
     this.autoplay = false;
     if (this.playing) this.pause();
