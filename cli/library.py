@@ -25,6 +25,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                        help="keep a demonstration only if its recipe also ties from --robust-ties of this many "
                             "copies of its start moved by 0.2 mm (default: the task's, 0 = no check)")
     build.add_argument("--robust-ties", type=int, default=None, help="default: all --robust-copies")
+    build.add_argument("--extend", type=Path, default=None,
+                       help="an earlier build of the same seed that kept only recipes tying from all of fewer "
+                            "copies: its verdicts are reused, and only the further copies and attempts are run "
+                            "(the result is the library a fresh build gives on this machine)")
     common.add_executor_options(build)
     build.set_defaults(func=_build)
     info = sub.add_parser("info", help="segments per step, sizes and provenance of a library file")
@@ -71,10 +75,20 @@ def _build(args: argparse.Namespace) -> int:
         if not 0 <= ties <= copies:
             raise CliError(f"--robust-ties must be within 0..--robust-copies ({copies}), got {ties}")
         spec = dataclasses.replace(spec, robust_copies=copies, robust_ties=ties)
+    earlier = None
+    if args.extend is not None:
+        from core.demos.library import read_library
+        from core.teacher.library import earlier_build
+
+        try:
+            earlier = read_library(args.extend)
+            earlier_build(earlier, args.seed, spec)
+        except (FileNotFoundError, OSError, KeyError, ValueError) as error:
+            raise CliError(f"--extend {args.extend}: {error}") from error
     t0 = time.perf_counter()
     report = BuildReport()
     with common.open_executor(args) as executor:
-        library = build_library(args.task, args.seed, spec=spec, report=report, executor=executor)
+        library = build_library(args.task, args.seed, spec=spec, report=report, executor=executor, extend=earlier)
     write_library(library, args.out)
     print(f"wrote {args.out}: {len(library)} segments in {time.perf_counter() - t0:.0f} s; "
           f"{spec.n_demos} demonstrations from {report.demo_attempts} attempts (failures {report.demo_failures}); "

@@ -1,5 +1,5 @@
-"""``knotlab library build``'s robustness options (cli/library.py): bad values are refused with a message,
-before anything is simulated."""
+"""``knotlab library build``'s robustness options (cli/library.py): bad values and unusable ``--extend``
+files are refused with a message, before anything is simulated."""
 
 from __future__ import annotations
 
@@ -21,3 +21,15 @@ def test_library_build_refuses_more_ties_than_copies(options: list[str], message
     code = main(["library", "build", "--task", "overhand", "--seed", "1", "--out", str(out), *options])
     assert code == 2 and message in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_library_build_refuses_an_earlier_build_it_cannot_extend(tmp_path: Path,
+                                                                capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "lib.h5"
+    code = main(["library", "build", "--task", "overhand", "--seed", "0", "--out", str(out), "--robust-copies", "2",
+                 "--extend", str(tmp_path / "absent.h5")])
+    assert code == 2 and "--extend" in capsys.readouterr().err and not out.exists()
+    shipped = Path(__file__).resolve().parents[1] / "core/data/overhand_library.h5"
+    code = main(["library", "build", "--task", "overhand", "--seed", "0", "--out", str(out), "--robust-copies", "2",
+                 "--extend", str(shipped)])
+    assert code == 2 and "is of generator 2" in capsys.readouterr().err and not out.exists()

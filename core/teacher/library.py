@@ -7,6 +7,10 @@
    attempt's parameters, also ties from at least ``robust_ties`` of ``robust_copies`` copies of its
    start moved by ``robust_sigma`` (``core.teacher.robustness``, key ``(attempt seed, ROBUST_KEY)``):
    a recipe that only ties from its exact start makes a demonstration that transfers poorly.
+   A build that keeps only recipes tying from *all* their copies can be extended to more copies
+   (``EarlierBuild``): its rejections stand, its kept recipes run only the further copies, and
+   attempts go on after its last kept one. The result is the library a fresh build with the new spec
+   gives on the same machine, for the cost of the new copies.
    Attempts run in parallel (on a ``core.parallel`` executor) in chunks; results
    are used in attempt order, never in completion order, so the library does not depend on the
    worker count or the executor.
@@ -72,6 +76,45 @@ LIBRARY_SPECS: dict[str, LibrarySpec] = {
 }
 
 
+@dataclass(frozen=True)
+class EarlierBuild:
+    """What an earlier build of the same recipes that kept only those tying from all their ``copies``
+    settled: attempts before ``attempts`` are decided. The ``kept`` ones (attempt seeds) tied from
+    copies 0 .. copies - 1; every other one failed its own start or a copy, and so fails a build asking
+    for more copies too. ``demo_failures`` are its counts over those attempts."""
+
+    attempts: int
+    kept: frozenset[int]
+    copies: int
+    demo_failures: dict[str, int]
+
+
+def earlier_build(library: DemoLibrary, seed: int, spec: LibrarySpec) -> EarlierBuild:
+    """``library``'s decided attempts, for a build of ``spec`` from ``seed`` with at least as many copies;
+    ValueError if ``library`` was not built so that the new build can reuse it."""
+    gen = library.generator
+    old = gen.get("spec", {})
+    copies = int(old.get("robust_copies", 0))
+    if library.task != spec.task or library.seed != seed:
+        raise ValueError(f"the earlier library is {library.task} seed {library.seed}, not {spec.task} seed {seed}")
+    if gen.get("version") != GENERATOR_VERSION:
+        raise ValueError(f"the earlier library is of generator {gen.get('version')}, this is {GENERATOR_VERSION}")
+    if copies < 1 or old.get("robust_ties") != copies:
+        raise ValueError("the earlier library must have kept only recipes that tie from all their copies "
+                         f"(it has robust_copies {copies}, robust_ties {old.get('robust_ties')})")
+    if spec.robust_ties != spec.robust_copies or spec.robust_copies < copies:
+        raise ValueError(f"extending needs all of at least {copies} copies to tie "
+                         f"(asked: {spec.robust_ties} of {spec.robust_copies})")
+    if old.get("starts") != asdict(spec.starts) or old.get("robust_sigma") != spec.robust_sigma:
+        raise ValueError("the earlier library drew its starts or copies differently")
+    kept = {s.seed for s in library if s.kind == "demo"}
+    decided = [a for a in range(int(gen["demo_attempts"])) if attempt_seed(seed, a) in kept]
+    if len(decided) != len(kept):
+        raise ValueError("the earlier library's demonstrations are not attempts of its seed")
+    return EarlierBuild(attempts=max(decided) + 1, kept=frozenset(kept), copies=copies,
+                        demo_failures=dict(gen.get("demo_failures", {})))
+
+
 def attempt_seed(seed: int, attempt: int) -> int:
     return int(np.random.SeedSequence([seed, attempt]).generate_state(1)[0])
 
@@ -95,7 +138,7 @@ def run_demo_attempt(task: str, demo_seed: int, *, starts: StartParams = DEFAULT
 
 
 def _attempt(task: str, demo_seed: int, *, starts: StartParams, world: Any = None,
-             robust: tuple[int, int, float] = (0, 0, ROBUST_SIGMA)) -> tuple[ScriptRun, Any, tuple[int, int] | None]:
+             robust: Robust = (0, 0, ROBUST_SIGMA, 0)) -> tuple[ScriptRun, Any, tuple[int, int] | None]:
     """(run, parameters, (copies tied, copies run) of the robustness check or None) of one attempt."""
     from core.sim.world import RopeWorld
 
@@ -107,20 +150,21 @@ def _attempt(task: str, demo_seed: int, *, starts: StartParams, world: Any = Non
         start = start_state(script.rope, rng, w, params=starts)
         params = script.sample_params(rng)
         run = run_script(script, params, start, w)
-        copies, need, sigma = robust
+        copies, need, sigma, first = robust
         if not (run.success and copies):
             return run, params, None
         return run, params, copies_tied(script, params, start, w, copies=copies, need=need,
-                                        key=(demo_seed, ROBUST_KEY), sigma=sigma)
+                                        key=(demo_seed, ROBUST_KEY), sigma=sigma, first=first)
     finally:
         if own:
             w.close()
 
 
+Robust = tuple[int, int, float, int]  # copies, ties needed, sigma, first copy to run
 DemoResult = tuple[int, bool, str | None, list[StepRecord], dict[str, Any], tuple[int, int] | None]
 
 
-def _demo_job(job: tuple[str, int, StartParams, tuple[int, int, float]]) -> DemoResult:
+def _demo_job(job: tuple[str, int, StartParams, Robust]) -> DemoResult:
     task, demo_seed, starts, robust = job
     run, params, ties = _attempt(task, demo_seed, starts=starts, robust=robust)
     return demo_seed, run.success, run.error, _light(run.records) if run.success else [], params_dict(params), ties
@@ -193,12 +237,14 @@ class BuildReport:
 
 def build_library(task: str, seed: int, *, spec: LibrarySpec | None = None, workers: int = 2,
                   progress: bool = True, report: BuildReport | None = None,
-                  executor: Executor | None = None) -> DemoLibrary:
+                  executor: Executor | None = None, extend: DemoLibrary | None = None) -> DemoLibrary:
     """Generate ``task``'s library from ``seed`` (see the module docstring) on ``executor`` (default: a
-    local pool of ``workers`` processes, this process if 1); the result does not depend on either."""
+    local pool of ``workers`` processes, this process if 1); the result does not depend on either.
+    ``extend``: an earlier build of fewer copies whose decided attempts are reused (``earlier_build``)."""
     if executor is None:
         with make_executor(kind="local", workers=workers) as own:
-            return build_library(task, seed, spec=spec, progress=progress, report=report, executor=own)
+            return build_library(task, seed, spec=spec, progress=progress, report=report, executor=own,
+                                 extend=extend)
     from tqdm import tqdm
 
     workers = executor.workers
@@ -207,19 +253,30 @@ def build_library(task: str, seed: int, *, spec: LibrarySpec | None = None, work
     segments: list[Segment] = []
     demo_params: dict[str, dict[str, Any]] = {}
     robust_ties: dict[str, list[int]] = {}  # demo -> [copies tied, copies run]
-    robust = (spec.robust_copies, spec.robust_ties, spec.robust_sigma)
+    robust = (spec.robust_copies, spec.robust_ties, spec.robust_sigma, 0)
+    earlier = None if extend is None else earlier_build(extend, seed, spec)
     bar = tqdm(total=spec.n_demos + spec.n_recoveries, desc=f"{task} library", unit="demo", disable=not progress)
     n_ok = 0
     attempt = 0
+    jobs: list[tuple[str, int, StartParams, Robust]] = []
+    if earlier is not None:  # its rejections stand; its kept recipes run the further copies only
+        report.demo_failures.update(earlier.demo_failures)
+        report.demo_attempts += earlier.attempts - len(earlier.kept)
+        further = (*robust[:3], earlier.copies)
+        jobs = [(task, s, spec.starts, further)
+                for s in (attempt_seed(seed, a) for a in range(earlier.attempts)) if s in earlier.kept]
+        attempt = earlier.attempts
     while n_ok < spec.n_demos:
-        if attempt >= spec.max_attempts:
-            raise RuntimeError(f"only {n_ok} successful demonstrations in {attempt} attempts")
-        chunk = max(2 * workers, int(1.3 * (spec.n_demos - n_ok)) + 1)
-        jobs = [(task, attempt_seed(seed, a), spec.starts, robust)
-                for a in range(attempt, min(attempt + chunk, spec.max_attempts))]
-        for demo_seed, ok, error, records, params, ties in _in_order(executor, _demo_job, jobs):
-            attempt += 1
-            report.demo_attempts += 1
+        if not jobs:
+            if attempt >= spec.max_attempts:
+                raise RuntimeError(f"only {n_ok} successful demonstrations in {attempt} attempts")
+            chunk = max(2 * workers, int(1.3 * (spec.n_demos - n_ok)) + 1)
+            jobs = [(task, attempt_seed(seed, a), spec.starts, robust)
+                    for a in range(attempt, min(attempt + chunk, spec.max_attempts))]
+            attempt += len(jobs)
+        report.demo_attempts += len(jobs)
+        chunk_jobs, jobs = jobs, []
+        for demo_seed, ok, error, records, params, ties in _in_order(executor, _demo_job, chunk_jobs):
             if n_ok >= spec.n_demos:
                 continue  # chunk overshoot: ignored, so the library does not depend on chunking
             if not ok:
@@ -260,5 +317,8 @@ def build_library(task: str, seed: int, *, spec: LibrarySpec | None = None, work
                  "recovery_notes": report.recovery_notes, "params": demo_params}
     if spec.robust_copies:
         generator["robust_ties"] = robust_ties
+    if earlier is not None:
+        generator["extended"] = {"copies": earlier.copies, "attempts": earlier.attempts,
+                                 "git_revision": extend.git_revision if extend else ""}
     return DemoLibrary(task=task, segments=segments, seed=seed, generator=generator, git_revision=git_revision(),
                        created=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"))

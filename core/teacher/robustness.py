@@ -38,11 +38,12 @@ def run_from_copy(script: KnotScript, params: Any, start: RopeState, world: Rope
 
 
 def copies_tied(script: KnotScript, params: Any, start: RopeState, world: RopeWorld, *, copies: int, need: int,
-                key: Sequence[int], sigma: float = ROBUST_SIGMA) -> tuple[int, int]:
+                key: Sequence[int], sigma: float = ROBUST_SIGMA, first: int = 0) -> tuple[int, int]:
     """(copies tied, copies run) of copies 0, 1, ...: stops as soon as ``need`` ties of ``copies`` are out of
-    reach (a rejected recipe costs fewer runs)."""
-    tied = 0
-    for c in range(copies):
+    reach (a rejected recipe costs fewer runs). Copies before ``first`` are known to tie (an earlier check)
+    and are not run again."""
+    tied = first
+    for c in range(first, copies):
         tied += run_from_copy(script, params, start, world, key=key, copy=c, sigma=sigma).success
         if tied + copies - 1 - c < need:
             return tied, c + 1

@@ -4,17 +4,21 @@ whole script run from them."""
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from core.benchmark.tasks import straight_state
+from core.datasets import data_path
+from core.demos.library import read_library
 from core.sim.world import RopeWorld
 from core.teacher import get_script
-from core.teacher.library import LIBRARY_SPECS, BuildReport, build_library
+from core.teacher.library import LIBRARY_SPECS, BuildReport, build_library, earlier_build
 from core.teacher.robustness import ROBUST_SIGMA, copies_tied, perturbed_copy
 
 SCRIPT = get_script("overhand")
+STAGED_GENERATOR4 = Path(__file__).resolve().parents[3] / "docs/results/figure_eight/generator4/figure_eight_library.h5"
 # the end swung away from the standing part: no loop forms, step 0's check fails from every copy
 NO_LOOP = dataclasses.replace(SCRIPT.default_params(), cross_xy=(0.6, 0.5), swing_via=((0.3, 0.35),))
 
@@ -59,3 +63,42 @@ def test_a_library_build_keeps_only_recipes_that_tie_from_their_copies():
 def test_a_spec_cannot_ask_for_more_ties_than_copies():
     with pytest.raises(ValueError, match="robust_ties must be within 0..robust_copies"):
         dataclasses.replace(LIBRARY_SPECS["overhand"], robust_copies=2, robust_ties=3)
+
+
+@pytest.mark.slow  # ~15 overhand teacher runs
+def test_extending_a_build_to_more_copies_gives_the_fresh_build():
+    # Copies moved by 1 cm. From seed 7, attempts 0 and 1 tie from copy 0 but not from copy 1; attempt 2 does
+    # not tie from its own start; attempt 3 ties from both copies.
+    one = dataclasses.replace(LIBRARY_SPECS["overhand"], n_demos=1, n_recoveries=0, robust_copies=1, robust_ties=1,
+                              robust_sigma=0.01, max_attempts=8)
+    two = dataclasses.replace(one, robust_copies=2, robust_ties=2)
+    earlier = build_library("overhand", 7, spec=one, progress=False, workers=1)
+    extended = build_library("overhand", 7, spec=two, progress=False, workers=1, extend=earlier)
+    fresh = build_library("overhand", 7, spec=two, progress=False, workers=1)
+    assert {s.seed for s in earlier} != {s.seed for s in extended}  # the recipe kept before is rejected now
+    assert [(s.name, s.seed) for s in extended] == [(s.name, s.seed) for s in fresh]
+    for a, b in zip(extended, fresh, strict=True):
+        np.testing.assert_array_equal(a.rope_state_l13, b.rope_state_l13)
+        for arm in ("l", "r"):
+            np.testing.assert_array_equal(a.trajectory.gripper(arm).hmat_t44, b.trajectory.gripper(arm).hmat_t44)
+    for key in ("robust_ties", "demo_failures", "params"):
+        assert extended.generator[key] == fresh.generator[key], key
+    assert extended.generator["demo_failures"]["not robust"] >= 2
+    assert extended.generator["extended"]["copies"] == 1
+
+
+def test_only_an_all_copies_build_of_the_same_seed_can_be_extended():
+    staged = read_library(STAGED_GENERATOR4)
+    twenty = dataclasses.replace(LIBRARY_SPECS["figure_eight"], robust_copies=20, robust_ties=20)
+    earlier = earlier_build(staged, 0, twenty)
+    assert (earlier.copies, len(earlier.kept)) == (10, 22)
+    assert earlier.attempts <= staged.generator["demo_attempts"]
+    assert sum(earlier.demo_failures.values()) == earlier.attempts - 22  # every other attempt was rejected
+    with pytest.raises(ValueError, match="not figure_eight seed 1"):
+        earlier_build(staged, 1, twenty)
+    with pytest.raises(ValueError, match="all of at least 10 copies"):
+        earlier_build(staged, 0, dataclasses.replace(twenty, robust_ties=19))
+    with pytest.raises(ValueError, match="drew its starts or copies differently"):
+        earlier_build(staged, 0, dataclasses.replace(twenty, robust_sigma=1e-3))
+    with pytest.raises(ValueError, match="tie from all their copies"):
+        earlier_build(read_library(data_path("figure_eight_library.h5")), 0, twenty)  # the shipped: no copies
