@@ -29,6 +29,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                        help="an earlier build of the same seed that kept only recipes tying from all of fewer "
                             "copies: its verdicts are reused, and only the further copies and attempts are run "
                             "(the result is the library a fresh build gives on this machine)")
+    build.add_argument("--resume", action="store_true",
+                       help="continue from OUT's checkpoint (OUT with .partial.h5, written after every chunk of "
+                            "attempts and removed when the build finishes) if there is one")
     common.add_executor_options(build)
     build.set_defaults(func=_build)
     info = sub.add_parser("info", help="segments per step, sizes and provenance of a library file")
@@ -53,7 +56,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _build(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from core.demos.library import write_library
+    from core.demos.library import DemoLibrary, write_library
     from core.teacher.library import LIBRARY_SPECS, BuildReport, build_library
 
     if args.workers < 1:
@@ -75,25 +78,42 @@ def _build(args: argparse.Namespace) -> int:
         if not 0 <= ties <= copies:
             raise CliError(f"--robust-ties must be within 0..--robust-copies ({copies}), got {ties}")
         spec = dataclasses.replace(spec, robust_copies=copies, robust_ties=ties)
+    partial = checkpoint_path(args.out)
+    earlier_path = partial if args.resume and partial.exists() else args.extend
     earlier = None
-    if args.extend is not None:
+    if earlier_path is not None:
         from core.demos.library import read_library
         from core.teacher.library import earlier_build
 
+        option = "--resume" if earlier_path == partial else "--extend"
         try:
-            earlier = read_library(args.extend)
+            earlier = read_library(earlier_path)
             earlier_build(earlier, args.seed, spec)
         except (FileNotFoundError, OSError, KeyError, ValueError) as error:
-            raise CliError(f"--extend {args.extend}: {error}") from error
+            raise CliError(f"{option} {earlier_path}: {error}") from error
+        print(f"{option}: {sum(s.kind == 'demo' and s.step == 0 for s in earlier)} demonstrations from {earlier_path}")
+
+    def save_checkpoint(library: DemoLibrary) -> None:
+        tmp = partial.with_suffix(".tmp")
+        write_library(library, tmp)
+        tmp.replace(partial)  # a build killed while writing keeps the previous checkpoint
+
     t0 = time.perf_counter()
     report = BuildReport()
     with common.open_executor(args) as executor:
-        library = build_library(args.task, args.seed, spec=spec, report=report, executor=executor, extend=earlier)
+        library = build_library(args.task, args.seed, spec=spec, report=report, executor=executor, extend=earlier,
+                                checkpoint=save_checkpoint)
     write_library(library, args.out)
+    partial.unlink(missing_ok=True)
     print(f"wrote {args.out}: {len(library)} segments in {time.perf_counter() - t0:.0f} s; "
           f"{spec.n_demos} demonstrations from {report.demo_attempts} attempts (failures {report.demo_failures}); "
           f"recovery attempts {report.recovery_attempts}: {report.recovery_notes}")
     return 0
+
+
+def checkpoint_path(out: Path) -> Path:
+    """Where ``knotlab library build --out OUT`` keeps its checkpoint: OUT.partial.h5."""
+    return out.with_name(f"{out.stem}.partial.h5")
 
 
 def _info(args: argparse.Namespace) -> int:

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from cli.library import checkpoint_path
 from cli.main import main
 
 
@@ -33,3 +34,14 @@ def test_library_build_refuses_an_earlier_build_it_cannot_extend(tmp_path: Path,
     code = main(["library", "build", "--task", "overhand", "--seed", "0", "--out", str(out), "--robust-copies", "2",
                  "--extend", str(shipped)])
     assert code == 2 and "is of generator 2" in capsys.readouterr().err and not out.exists()
+
+
+def test_library_build_resumes_only_from_a_checkpoint_of_the_same_build(tmp_path: Path,
+                                                                       capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "lib.h5"
+    figure_eight = Path(__file__).resolve().parents[1] / "core/data/figure_eight_library.h5"
+    checkpoint_path(out).symlink_to(figure_eight)
+    code = main(["library", "build", "--task", "overhand", "--seed", "0", "--out", str(out), "--resume"])
+    err = capsys.readouterr().err
+    assert code == 2 and "--resume" in err and "not overhand seed 0" in err and not out.exists()
+    assert checkpoint_path(out).exists()  # left for the right command

@@ -99,19 +99,25 @@ def earlier_build(library: DemoLibrary, seed: int, spec: LibrarySpec) -> Earlier
         raise ValueError(f"the earlier library is {library.task} seed {library.seed}, not {spec.task} seed {seed}")
     if gen.get("version") != GENERATOR_VERSION:
         raise ValueError(f"the earlier library is of generator {gen.get('version')}, this is {GENERATOR_VERSION}")
-    if copies < 1 or old.get("robust_ties") != copies:
+    if copies == 0:  # a plain build: its kept recipes tied their own start, and nothing more is known
+        if spec.robust_copies:
+            raise ValueError("the earlier library ran no robustness copies, so it can only be resumed "
+                             "by a build without them")
+    elif old.get("robust_ties") != copies:
         raise ValueError("the earlier library must have kept only recipes that tie from all their copies "
                          f"(it has robust_copies {copies}, robust_ties {old.get('robust_ties')})")
-    if spec.robust_ties != spec.robust_copies or spec.robust_copies < copies:
+    elif spec.robust_ties != spec.robust_copies or spec.robust_copies < copies:
         raise ValueError(f"extending needs all of at least {copies} copies to tie "
                          f"(asked: {spec.robust_ties} of {spec.robust_copies})")
-    if old.get("starts") != asdict(spec.starts) or old.get("robust_sigma") != spec.robust_sigma:
+    if old.get("starts") != asdict(spec.starts) or (copies and old.get("robust_sigma") != spec.robust_sigma):
         raise ValueError("the earlier library drew its starts or copies differently")
     kept = {s.seed for s in library if s.kind == "demo"}
     decided = [a for a in range(int(gen["demo_attempts"])) if attempt_seed(seed, a) in kept]
     if len(decided) != len(kept):
         raise ValueError("the earlier library's demonstrations are not attempts of its seed")
-    return EarlierBuild(attempts=max(decided) + 1, kept=frozenset(kept), copies=copies,
+    # a finished build's count includes its last chunk's undecided overshoot; a checkpoint's does not
+    attempts = int(gen["checkpoint_attempts"]) if "checkpoint_attempts" in gen else max(decided) + 1
+    return EarlierBuild(attempts=attempts, kept=frozenset(kept), copies=copies,
                         demo_failures=dict(gen.get("demo_failures", {})))
 
 
@@ -237,14 +243,17 @@ class BuildReport:
 
 def build_library(task: str, seed: int, *, spec: LibrarySpec | None = None, workers: int = 2,
                   progress: bool = True, report: BuildReport | None = None,
-                  executor: Executor | None = None, extend: DemoLibrary | None = None) -> DemoLibrary:
+                  executor: Executor | None = None, extend: DemoLibrary | None = None,
+                  checkpoint: Callable[[DemoLibrary], None] | None = None) -> DemoLibrary:
     """Generate ``task``'s library from ``seed`` (see the module docstring) on ``executor`` (default: a
     local pool of ``workers`` processes, this process if 1); the result does not depend on either.
-    ``extend``: an earlier build of fewer copies whose decided attempts are reused (``earlier_build``)."""
+    ``extend``: an earlier build of no more copies, or a checkpoint of this one, whose decided attempts
+    are reused (``earlier_build``). ``checkpoint`` is called after every chunk of demonstration attempts
+    with the library so far: passed back as ``extend``, it resumes the build."""
     if executor is None:
         with make_executor(kind="local", workers=workers) as own:
             return build_library(task, seed, spec=spec, progress=progress, report=report, executor=own,
-                                 extend=extend)
+                                 extend=extend, checkpoint=checkpoint)
     from tqdm import tqdm
 
     workers = executor.workers
@@ -292,6 +301,11 @@ def build_library(task: str, seed: int, *, spec: LibrarySpec | None = None, work
             demo_params[f"demo{n_ok}"] = params
             n_ok += 1
             bar.update(1)
+        if checkpoint is not None and n_ok < spec.n_demos:
+            partial = _generator(spec, report, demo_params, robust_ties, earlier, extend)
+            partial["checkpoint_attempts"] = attempt
+            checkpoint(DemoLibrary(task=task, segments=list(segments), seed=seed, generator=partial,
+                                   git_revision=git_revision(), created=_now()))
     n_rec = 0
     rec_attempt = 0
     candidates = [s for s in segments if s.step in spec.recovery_steps]
@@ -312,13 +326,24 @@ def build_library(task: str, seed: int, *, spec: LibrarySpec | None = None, work
             n_rec += 1
             bar.update(1)
     bar.close()
+    return DemoLibrary(task=task, segments=segments, seed=seed, git_revision=git_revision(), created=_now(),
+                       generator=_generator(spec, report, demo_params, robust_ties, earlier, extend))
+
+
+def _now() -> str:
+    return datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
+
+
+def _generator(spec: LibrarySpec, report: BuildReport, demo_params: dict[str, dict[str, Any]],
+               robust_ties: dict[str, list[int]], earlier: EarlierBuild | None,
+               extend: DemoLibrary | None) -> dict[str, Any]:
+    """A library's ``generator`` attribute: how it was built."""
     generator = {"version": GENERATOR_VERSION, "spec": asdict(spec), "demo_attempts": report.demo_attempts,
-                 "recovery_attempts": report.recovery_attempts, "demo_failures": report.demo_failures,
-                 "recovery_notes": report.recovery_notes, "params": demo_params}
+                 "recovery_attempts": report.recovery_attempts, "demo_failures": dict(report.demo_failures),
+                 "recovery_notes": dict(report.recovery_notes), "params": dict(demo_params)}
     if spec.robust_copies:
-        generator["robust_ties"] = robust_ties
+        generator["robust_ties"] = dict(robust_ties)
     if earlier is not None:
         generator["extended"] = {"copies": earlier.copies, "attempts": earlier.attempts,
                                  "git_revision": extend.git_revision if extend else ""}
-    return DemoLibrary(task=task, segments=segments, seed=seed, generator=generator, git_revision=git_revision(),
-                       created=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"))
+    return generator

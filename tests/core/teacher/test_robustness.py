@@ -11,7 +11,7 @@ import pytest
 
 from core.benchmark.tasks import straight_state
 from core.datasets import data_path
-from core.demos.library import read_library
+from core.demos.library import DemoLibrary, read_library, write_library
 from core.sim.world import RopeWorld
 from core.teacher import get_script
 from core.teacher.library import LIBRARY_SPECS, BuildReport, build_library, earlier_build
@@ -65,8 +65,22 @@ def test_a_spec_cannot_ask_for_more_ties_than_copies():
         dataclasses.replace(LIBRARY_SPECS["overhand"], robust_copies=2, robust_ties=3)
 
 
-@pytest.mark.slow  # ~15 overhand teacher runs
-def test_extending_a_build_to_more_copies_gives_the_fresh_build():
+class _Killed(Exception):
+    pass
+
+
+def _assert_same_build(a_lib: DemoLibrary, b_lib: DemoLibrary) -> None:
+    assert [(s.name, s.seed) for s in a_lib] == [(s.name, s.seed) for s in b_lib]
+    for a, b in zip(a_lib, b_lib, strict=True):
+        np.testing.assert_array_equal(a.rope_state_l13, b.rope_state_l13)
+        for arm in ("l", "r"):
+            np.testing.assert_array_equal(a.trajectory.gripper(arm).hmat_t44, b.trajectory.gripper(arm).hmat_t44)
+    for key in ("robust_ties", "demo_failures", "params"):  # not demo_attempts: it counts chunk overshoot
+        assert a_lib.generator[key] == b_lib.generator[key], key
+
+
+@pytest.mark.slow  # ~25 overhand teacher runs
+def test_extending_or_resuming_a_build_gives_the_fresh_build(tmp_path: Path):
     # Copies moved by 1 cm. From seed 7, attempts 0 and 1 tie from copy 0 but not from copy 1; attempt 2 does
     # not tie from its own start; attempt 3 ties from both copies.
     one = dataclasses.replace(LIBRARY_SPECS["overhand"], n_demos=1, n_recoveries=0, robust_copies=1, robust_ties=1,
@@ -76,15 +90,21 @@ def test_extending_a_build_to_more_copies_gives_the_fresh_build():
     extended = build_library("overhand", 7, spec=two, progress=False, workers=1, extend=earlier)
     fresh = build_library("overhand", 7, spec=two, progress=False, workers=1)
     assert {s.seed for s in earlier} != {s.seed for s in extended}  # the recipe kept before is rejected now
-    assert [(s.name, s.seed) for s in extended] == [(s.name, s.seed) for s in fresh]
-    for a, b in zip(extended, fresh, strict=True):
-        np.testing.assert_array_equal(a.rope_state_l13, b.rope_state_l13)
-        for arm in ("l", "r"):
-            np.testing.assert_array_equal(a.trajectory.gripper(arm).hmat_t44, b.trajectory.gripper(arm).hmat_t44)
-    for key in ("robust_ties", "demo_failures", "params"):
-        assert extended.generator[key] == fresh.generator[key], key
+    _assert_same_build(extended, fresh)
     assert extended.generator["demo_failures"]["not robust"] >= 2
     assert extended.generator["extended"]["copies"] == 1
+
+    # killed after its first chunk (attempts 0 and 1, both rejected), then resumed from the checkpoint file
+    def kill(partial: DemoLibrary) -> None:
+        write_library(partial, tmp_path / "partial.h5")
+        raise _Killed
+
+    with pytest.raises(_Killed):
+        build_library("overhand", 7, spec=two, progress=False, workers=1, checkpoint=kill)
+    checkpoint = read_library(tmp_path / "partial.h5")
+    assert len(checkpoint) == 0 and checkpoint.generator["checkpoint_attempts"] == 2
+    resumed = build_library("overhand", 7, spec=two, progress=False, workers=1, extend=checkpoint)
+    _assert_same_build(resumed, fresh)
 
 
 def test_only_an_all_copies_build_of_the_same_seed_can_be_extended():
@@ -100,5 +120,8 @@ def test_only_an_all_copies_build_of_the_same_seed_can_be_extended():
         earlier_build(staged, 0, dataclasses.replace(twenty, robust_ties=19))
     with pytest.raises(ValueError, match="drew its starts or copies differently"):
         earlier_build(staged, 0, dataclasses.replace(twenty, robust_sigma=1e-3))
-    with pytest.raises(ValueError, match="tie from all their copies"):
-        earlier_build(read_library(data_path("figure_eight_library.h5")), 0, twenty)  # the shipped: no copies
+    shipped = read_library(data_path("figure_eight_library.h5"))  # a plain build: no copies
+    with pytest.raises(ValueError, match="ran no robustness copies"):
+        earlier_build(shipped, 0, twenty)
+    plain = earlier_build(shipped, 0, dataclasses.replace(twenty, robust_copies=0, robust_ties=0))  # resuming it
+    assert (plain.copies, len(plain.kept)) == (0, 22)
