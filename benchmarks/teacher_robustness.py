@@ -1,7 +1,7 @@
 """Does the scripted teacher still tie its knot when its start moves by a fraction of a millimetre?
 
     python benchmarks/teacher_robustness.py --task figure_eight --demos 5 --copies 10 --sigma-mm 0.2 [--workers 2]
-        [--library FILE]
+        [--library FILE] [--seed S] [--only demo3,demo4]
 
 Starts: the straight rope with the nominal parameters, then the first ``--demos`` shipped
 demonstrations' starts (``demo{d}-seg00``) with the parameters recorded for them in the library (the
@@ -75,6 +75,8 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--library", default="", help="library HDF5 (default: the task's shipped one)")
     ap.add_argument("--no-straight", action="store_true", help="only the shipped demonstrations' starts")
+    ap.add_argument("--only", default="", help="comma-separated start names (e.g. demo5,demo10): run just these, "
+                                               "with the copies they get in the full run")
     args = ap.parse_args()
     from tqdm import tqdm
 
@@ -82,8 +84,11 @@ def main() -> None:
     from core.parallel.executor import make_executor
 
     names = ([] if args.no_straight else ["straight"]) + [f"demo{d}" for d in range(args.demos)]
+    only = [n for n in args.only.split(",") if n]
+    if unknown := sorted(set(only) - set(names)):
+        ap.error(f"--only: {', '.join(unknown)} not among the starts ({names[0]} .. {names[-1]})")
     jobs: list[Job] = [(args.task, args.library, s, name, c, args.sigma_mm / 1000.0, args.seed)
-                       for s, name in enumerate(names) for c in range(args.copies)]
+                       for s, name in enumerate(names) if not only or name in only for c in range(args.copies)]
     t0 = time.perf_counter()
     with make_executor(kind="local", workers=args.workers) as executor:
         results = sorted((r for _, r in tqdm(executor.map(_one, jobs), total=len(jobs), desc="teacher runs")),
@@ -92,6 +97,8 @@ def main() -> None:
     print(f"task {args.task}: {args.copies} copies per start, sigma {args.sigma_mm} mm, seed {args.seed}")
     for s, name in enumerate(names):
         mine = [r for r in results if r[0] == s]
+        if not mine:
+            continue
         stops = collections.Counter(r[3] for r in mine if r[3])
         print(f"  {name:9s} tied {sum(r[2] for r in mine)}/{len(mine)}  "
               + ", ".join(f"{k} x {why}" for why, k in stops.most_common()))
