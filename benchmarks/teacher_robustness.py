@@ -40,7 +40,8 @@ def _as_params(script: Any, recorded: dict[str, Any] | None) -> Any:
     return type(script.default_params())(**{k: tup(v) for k, v in recorded.items() if k in fields})
 
 
-def _one(job: Job) -> tuple[int, str, bool, str | None, float]:
+def run_copy(job: Job) -> Any:
+    """The teacher's ``ScriptRun`` from copy ``c`` of start ``name`` (key ``(seed, s)``)."""
     from core.benchmark.tasks import TASKS, straight_state
     from core.datasets import data_path
     from core.demos.library import read_library
@@ -52,7 +53,6 @@ def _one(job: Job) -> tuple[int, str, bool, str | None, float]:
     task, library_path, s, name, c, sigma, seed = job
     script = get_script(task)
     rope = script.rope
-    t0 = time.perf_counter()
     if name == "straight":
         start, params = straight_state(rope), _as_params(script, None)
     else:
@@ -61,8 +61,13 @@ def _one(job: Job) -> tuple[int, str, bool, str | None, float]:
         start = RopeState.from_array(seg.rope_state_l13, link_length=rope.link_length)
         params = _as_params(script, library.generator["params"][name])
     with RopeWorld(rope) as world:
-        run = run_from_copy(script, params, start, world, key=(seed, s), copy=c, sigma=sigma)
-    return s, name, run.success, run.error, time.perf_counter() - t0
+        return run_from_copy(script, params, start, world, key=(seed, s), copy=c, sigma=sigma)
+
+
+def _one(job: Job) -> tuple[int, str, bool, str | None, float]:
+    t0 = time.perf_counter()
+    run = run_copy(job)
+    return job[2], job[3], run.success, run.error, time.perf_counter() - t0
 
 
 def main() -> None:
