@@ -1,5 +1,5 @@
-"""``knotlab library build``'s robustness options (cli/library.py): bad values and unusable ``--extend``
-files are refused with a message, before anything is simulated."""
+"""``knotlab library build``'s robustness options (cli/library.py): bad values, unusable ``--extend`` files
+and checkpoints of another build (``--resume``) are refused with a message, before anything is simulated."""
 
 from __future__ import annotations
 
