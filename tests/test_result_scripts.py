@@ -1,5 +1,5 @@
 """The analysis scripts under scripts/: paired comparison of two evaluations, label cost ranks, step chains,
-the learnt weight of a rate column."""
+the learnt weight of a rate column; the rebuild after a new library's refusals."""
 
 from __future__ import annotations
 
@@ -97,3 +97,13 @@ def test_rate_weight_reads_the_learnt_weight_and_moves_choices_towards_the_rate(
     monkeypatch.setattr(sys, "argv", ["rate_weight.py", "--features", "bias_cost"])
     with pytest.raises(SystemExit, match="has no rate column"):
         module.main()
+
+
+def test_rebuild_from_library_names_a_missing_argument_or_library(tmp_path: Path) -> None:
+    import subprocess
+
+    script = str(SCRIPTS / "rebuild_from_library.sh")
+    usage = subprocess.run([script, "figure_eight"], capture_output=True, text=True)
+    missing = subprocess.run([script, "figure_eight", str(tmp_path / "none.h5")], capture_output=True, text=True)
+    assert usage.returncode == 2 and "usage:" in usage.stderr
+    assert missing.returncode == 2 and "no library file" in missing.stderr and "none.h5" in missing.stderr
