@@ -1,9 +1,10 @@
 """The analysis scripts under scripts/: paired comparison of two evaluations, label cost ranks, step chains,
-the learnt weight of a rate column; the rebuild after a new library's refusals."""
+the learnt weight of a rate column; what the rebuild after a new library refuses."""
 
 from __future__ import annotations
 
 import importlib.util
+import subprocess
 import sys
 from pathlib import Path
 from types import ModuleType
@@ -100,8 +101,6 @@ def test_rate_weight_reads_the_learnt_weight_and_moves_choices_towards_the_rate(
 
 
 def test_rebuild_from_library_names_a_missing_argument_or_library(tmp_path: Path) -> None:
-    import subprocess
-
     script = str(SCRIPTS / "rebuild_from_library.sh")
     usage = subprocess.run([script, "figure_eight"], capture_output=True, text=True)
     missing = subprocess.run([script, "figure_eight", str(tmp_path / "none.h5")], capture_output=True, text=True)
