@@ -25,6 +25,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                        help="keep a demonstration only if its recipe also ties from --robust-ties of this many "
                             "copies of its start moved by 0.2 mm (default: the task's, 0 = no check)")
     build.add_argument("--robust-ties", type=int, default=None, help="default: all --robust-copies")
+    build.add_argument("--gripper", choices=["shared", "per_link"], default=None,
+                       help="the grip the teacher and its copies run with (core/sim/params.py, GRIPPERS_BY_NAME; "
+                            "default: the task's); recorded in the library")
     build.add_argument("--extend", type=Path, default=None,
                        help="an earlier build of the same seed that kept only recipes tying from all of fewer "
                             "copies: its verdicts are reused, and only the further copies and attempts are run "
@@ -78,6 +81,10 @@ def _build(args: argparse.Namespace) -> int:
         if not 0 <= ties <= copies:
             raise CliError(f"--robust-ties must be within 0..--robust-copies ({copies}), got {ties}")
         spec = dataclasses.replace(spec, robust_copies=copies, robust_ties=ties)
+    if args.gripper is not None:
+        from core.sim.params import GRIPPERS_BY_NAME
+
+        spec = dataclasses.replace(spec, gripper=GRIPPERS_BY_NAME[args.gripper])
     partial = checkpoint_path(args.out)
     earlier_path = partial if args.resume and partial.exists() else args.extend
     earlier = None

@@ -32,7 +32,7 @@ from core.parallel.executor import checkpoint
 from core.registration.registrar import EXACT, RegistrationParams, register
 from core.registration.transfer import TransferParams, transfer_trajectory
 from core.sim.cloud import observe_rope
-from core.sim.params import OVERHAND_ROPE, RopeParams
+from core.sim.params import DEFAULT_GRIPPER, OVERHAND_ROPE, GripperParams, RopeParams
 from core.sim.pull import DEFAULT_PULL, PullParams, PullVerdict, pull_test
 from core.sim.result import ExecutionResult
 from core.sim.state import RopeState
@@ -47,11 +47,13 @@ GOAL_KNOTS: tuple[KnotType, ...] = ("overhand", "figure_eight")  # pulled when M
 
 @dataclass(frozen=True)
 class MDPParams:
-    """How actions are executed. ``record_every``: keep every k-th trajectory frame for replay.
+    """How actions are executed. ``gripper``: the robot's grasp (``core.sim.params.GripperParams``).
+    ``record_every``: keep every k-th trajectory frame for replay.
     ``goal``: the loose knot that is pull-tested (None: any of ``GOAL_KNOTS``); ``pull``: how (None:
     never, so that no outcome ``reached`` anything)."""
 
     rope: RopeParams = OVERHAND_ROPE
+    gripper: GripperParams = DEFAULT_GRIPPER
     registration: RegistrationParams = EXACT
     # The tool point may dip a few mm into the rope's own thickness, never into the table.
     transfer: TransferParams = field(default_factory=lambda: TransferParams(
@@ -116,7 +118,7 @@ class Transition:
         from core.sim.world import RopeWorld  # pybullet only when something is executed
 
         if self._world is None:
-            self._world = RopeWorld(self.params.rope)
+            self._world = RopeWorld(self.params.rope, gripper=self.params.gripper)
         return self._world
 
     def world(self) -> RopeWorld:

@@ -37,6 +37,7 @@ from typing import Literal
 from core.demos.trajectory import FRAME_DT
 
 BendModel = Literal["elastic", "plastic"]
+ForceModel = Literal["shared", "per_link"]
 
 
 @dataclass(frozen=True)
@@ -143,8 +144,12 @@ class GripperParams:
     ``tip_margin`` accepts rope just beyond the fingertips. Grasped capsules are held by a
     ``JOINT_FIXED`` constraint of at most ``max_force`` each, so a rope pulled harder than that lags
     behind the gripper; beyond ``slip_distance`` it slips out (reported), instead of the solver
-    stretching the rope or pulling one strand through another. ``max_force`` is the gripper's total,
-    shared equally by the capsules it holds.
+    stretching the rope or pulling one strand through another. ``force_model`` says how ``max_force``
+    is spread over the capsules a gripper holds: ``"shared"``, equally (its total, however many);
+    ``"per_link"``, each held capsule gets a clean two-link grasp's share, ``max_force / 2``. With the
+    shared model a gripper that closes on four links of a curled end holds each by a quarter of its
+    force, and they slip out one after the other where two links would have held
+    (docs/results/figure_eight/generator4/README.md).
     """
 
     finger_half_width: float = 0.012
@@ -153,11 +158,20 @@ class GripperParams:
     min_gap: float = 0.02
     max_force: float = 0.6  # N, tuned for the overhand rope (weight 1 N)
     slip_distance: float = 0.02
+    force_model: ForceModel = "shared"
 
     def __post_init__(self) -> None:
         for name in ("finger_half_width", "finger_length", "min_gap", "max_force", "slip_distance"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.force_model not in ("shared", "per_link"):
+            raise ValueError(f"force_model must be 'shared' or 'per_link', got {self.force_model!r}")
+
+    def capsule_force(self, n_held: int) -> float:
+        """The force limit of each of the ``n_held`` capsules one grasp holds."""
+        if self.force_model == "per_link":
+            return 0.5 * self.max_force
+        return self.max_force / max(n_held, 1)
 
 
 @dataclass(frozen=True)
@@ -188,5 +202,9 @@ OVERHAND_ROPE = RopeParams()
 FIGURE_EIGHT_ROPE = RopeParams(n_links=80, radius=0.008, mass=0.1, bend_max_force=0.002)
 DEFAULT_SIM = SimParams()
 DEFAULT_GRIPPER = GripperParams()
-FIGURE_EIGHT_GRIPPER = GripperParams(max_force=1.5)  # a firmer grip for carrying the long rope through the air
+# The figure-eight's candidate grip (issue 17): per link, so a curled end held by 3-4 links does not slip
+# out link by link while it is threaded. Built into a library with ``knotlab library build --gripper
+# per_link``; the shipped figure-eight data are still of the shared grip.
+FIGURE_EIGHT_GRIPPER = GripperParams(force_model="per_link")
+GRIPPERS_BY_NAME: dict[str, GripperParams] = {"shared": DEFAULT_GRIPPER, "per_link": FIGURE_EIGHT_GRIPPER}
 TABLE = TableParams()

@@ -393,7 +393,7 @@ class RopeWorld:
             picked = [i for i in picked if i in allowed]
         inv = np.linalg.inv(hmat_44)
         rot_l33 = quat_to_matrix(quat_l4[picked]) if picked else np.zeros((0, 3, 3))
-        share = grip.max_force / max(len(picked), 1)
+        share = grip.capsule_force(len(picked))
         for k, idx in enumerate(picked):
             cap = np.eye(4)
             cap[:3, :3] = rot_l33[k]

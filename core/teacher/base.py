@@ -86,6 +86,11 @@ class KnotScript(abc.ABC):
         """Trajectory of step ``step`` (0-based) from the rope polyline ``nodes_n3`` (N, 3). Pure
         (no simulator); raises ``StepError`` if the step cannot be planned from this rope."""
 
+    def for_generator(self, params: Any, version: int) -> Any:
+        """``params`` as library generator ``version`` (``core.teacher.library.GENERATOR_VERSION``) ran the
+        recipe, for regenerating an older library's demonstrations (default: unchanged)."""
+        return params
+
     def check(self, step: int, nodes_n3: np.ndarray) -> bool:
         """Is the rope after step ``step`` in the condition the next step needs? The default accepts
         anything except after the last step, where the goal knot must be tied."""

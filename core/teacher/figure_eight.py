@@ -33,6 +33,7 @@ thread: the end catches on the loop's strands and slips out of the gripper.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -86,6 +87,9 @@ class FigureEightParams:
     over: float = 0.08
     pull: float = 0.10
     pull_lift: float = 0.02
+    # how the wrap and the thread grasp (generator 5; before it: False and 0, see ``for_generator``)
+    grasp_together: bool = True
+    curled_end_reach: int = 3
 
 
 NOMINAL = FigureEightParams()
@@ -129,6 +133,11 @@ class FigureEightScript(KnotScript):
             over=float(u(0.07, 0.09)),
             pull=float(u(0.08, 0.12)),
         )
+
+    def for_generator(self, params: FigureEightParams, version: int) -> FigureEightParams:
+        """Generators before 5 closed the wrap's and the thread's grippers one after the other and grasped
+        the end where it lay, curled or not."""
+        return params if version >= 5 else dataclasses.replace(params, grasp_together=False, curled_end_reach=0)
 
     def plan(self, step: int, nodes_n3: np.ndarray, params: FigureEightParams) -> BimanualTrajectory:
         nodes = np.asarray(nodes_n3, float)
@@ -214,20 +223,44 @@ def make_loop(nodes_n3: np.ndarray, p: FigureEightParams = NOMINAL) -> BimanualT
     return plan.trajectory()
 
 
+def _end_node(nodes: np.ndarray, p: FigureEightParams) -> int:
+    """Where the end is grasped: ``end_inset`` links in, or up to ``curled_end_reach`` links further while
+    that node lies on the rope rather than on the table (a curled end: fingers closing on the fold's top
+    link slid off it and caught nothing)."""
+    ke = len(nodes) - 1 - p.end_inset
+    on_table = 1.5 * FIGURE_EIGHT_ROPE.radius
+    for _ in range(p.curled_end_reach):
+        if nodes[ke, 2] <= on_table:
+            break
+        ke -= 1
+    return ke
+
+
 def _drag_under(nodes: np.ndarray, k_tent: int, start_xyz: np.ndarray, exit_xy: np.ndarray,
                 p: FigureEightParams, *, via_high: np.ndarray | None = None) -> BimanualTrajectory:
-    """The left gripper tents the rope at node ``k_tent``; the right gripper takes the end, (optionally
+    """The left gripper tents the rope at node ``k_tent`` while the right gripper holds the end, (optionally
     carries it high to ``via_high``), goes low to ``start_xyz`` and drags it low under the tent to
-    ``exit_xy``, lays it; the left gripper lays the tent back."""
+    ``exit_xy``, lays it; the left gripper lays the tent back. With ``grasp_together`` both grippers close
+    in the same frame and the tent rises only then: a tent raised first drags the short tail away from
+    where the end was planned to be grasped (misgrasps, docs/design.md)."""
     z = place_z(FIGURE_EIGHT_ROPE)
     pt, yt = nodes[k_tent], tangent_yaw(nodes, k_tent)
-    ke = len(nodes) - 1 - p.end_inset
+    ke = _end_node(nodes, p)
     pe, ye = nodes[ke], tangent_yaw(nodes, ke)
+    tent = grasp(pt, yt, p.tent)
+    end = grasp(pe, ye, p.over if via_high is not None else p.low)
     plan = new_plan(CARRY_LIMITS)
-    plan.move("l", [approach(pt, yt)], limits=FREE_LIMITS)
-    plan.move("l", grasp(pt, yt, p.tent))
-    plan.move("r", [approach(pe, ye)], limits=FREE_LIMITS)
-    path: list[Waypoint] = list(grasp(pe, ye, p.over if via_high is not None else p.low))
+    if p.grasp_together:
+        plan.move_both(l=[approach(pt, yt)], r=[approach(pe, ye)], limits=FREE_LIMITS)
+        plan.move_both(l=tent[:1], r=end[:1])  # down, open
+        plan.move_both(l=tent[1:2], r=end[1:2])  # close together
+        plan.move("l", tent[2:])
+        path: list[Waypoint] = end[2:]
+    else:
+        plan.move("l", [approach(pt, yt)], limits=FREE_LIMITS)
+        plan.move("l", tent)
+        plan.move("r", [approach(pe, ye)], limits=FREE_LIMITS)
+        path = list(end)
     if via_high is not None:
         path.append(top_down(_at(via_high, p.over), ye, GRIPPER_CLOSED))
     path += [top_down(_at(start_xyz, p.low), ye, GRIPPER_CLOSED), top_down(_at(exit_xy, p.low), ye, GRIPPER_CLOSED),

@@ -37,6 +37,7 @@ from core.benchmark.mdp import MDPParams, Transition
 from core.benchmark.tasks import git_revision, perturb
 from core.demos.library import DemoLibrary, Segment, segment_name
 from core.parallel.executor import Executor, make_executor
+from core.sim.params import DEFAULT_GRIPPER, FIGURE_EIGHT_GRIPPER, GripperParams
 from core.sim.state import RopeState
 from core.teacher import get_script
 from core.teacher.base import ScriptRun, StepRecord, params_dict, run_script
@@ -44,8 +45,11 @@ from core.teacher.robustness import ROBUST_SIGMA, copies_tied
 from core.teacher.starts import DEFAULT_STARTS, StartParams, start_state
 
 # 2: faster teacher motions (the overhand 3x, figure-eight free moves and pulls 3x); 3: the figure-eight
-# teacher reads layout crossings and drags the wrap from the tail's side
-GENERATOR_VERSION = 3
+# teacher reads layout crossings and drags the wrap from the tail's side; 4: the figure-eight built on the
+# per-link grip (branch f8-per-link-grip, which did not record its gripper); 5: the figure-eight's drags
+# close both grippers together and grasp a curled end further in (``FigureEightParams``), and the spec
+# records its gripper
+GENERATOR_VERSION = 5
 
 
 @dataclass(frozen=True)
@@ -62,6 +66,7 @@ class LibrarySpec:
     robust_copies: int = 0  # 0: no robustness check
     robust_ties: int = 0
     robust_sigma: float = ROBUST_SIGMA
+    gripper: GripperParams = DEFAULT_GRIPPER  # the teacher's and the copies' grip (``GRIPPERS_BY_NAME``)
 
     def __post_init__(self) -> None:
         if not 0 <= self.robust_ties <= self.robust_copies:
@@ -111,6 +116,9 @@ def earlier_build(library: DemoLibrary, seed: int, spec: LibrarySpec) -> Earlier
                          f"(asked: {spec.robust_ties} of {spec.robust_copies})")
     if old.get("starts") != asdict(spec.starts) or (copies and old.get("robust_sigma") != spec.robust_sigma):
         raise ValueError("the earlier library drew its starts or copies differently")
+    if library_gripper(library) != spec.gripper:
+        raise ValueError(f"the earlier library was built with gripper {library_gripper(library)}, "
+                         f"this build asks for {spec.gripper}")
     kept = {s.seed for s in library if s.kind == "demo"}
     decided = [a for a in range(int(gen["demo_attempts"])) if attempt_seed(seed, a) in kept]
     if len(decided) != len(kept):
@@ -119,6 +127,18 @@ def earlier_build(library: DemoLibrary, seed: int, spec: LibrarySpec) -> Earlier
     attempts = int(gen["checkpoint_attempts"]) if "checkpoint_attempts" in gen else max(decided) + 1
     return EarlierBuild(attempts=attempts, kept=frozenset(kept), copies=copies,
                         demo_failures=dict(gen.get("demo_failures", {})))
+
+
+def library_gripper(library: DemoLibrary) -> GripperParams:
+    """The grip ``library``'s demonstrations were made with: its spec's, or for libraries that did not
+    record one, the grip of their generator (version 4: the figure-eight's per-link grip)."""
+    gen = library.generator
+    recorded = gen.get("spec", {}).get("gripper")
+    if recorded is not None:
+        return GripperParams(**recorded)
+    if gen.get("version") == 4 and library.task == "figure_eight":
+        return FIGURE_EIGHT_GRIPPER
+    return DEFAULT_GRIPPER
 
 
 def attempt_seed(seed: int, attempt: int) -> int:
@@ -137,24 +157,27 @@ def recovery_seed(seed: int, attempt: int) -> int:
 
 
 def run_demo_attempt(task: str, demo_seed: int, *, starts: StartParams = DEFAULT_STARTS,
+                     gripper: GripperParams = DEFAULT_GRIPPER, generator: int = GENERATOR_VERSION,
                      world: Any = None) -> tuple[ScriptRun, dict[str, Any]]:
-    """Regenerate one demonstration attempt from its seed: (run, teacher parameters)."""
-    run, params, _ = _attempt(task, demo_seed, starts=starts, world=world)
+    """Regenerate one demonstration attempt from its seed, as library generator ``generator`` made it
+    with ``gripper`` (``world``, if given, must have that gripper): (run, teacher parameters)."""
+    run, params, _ = _attempt(task, demo_seed, starts=starts, gripper=gripper, generator=generator, world=world)
     return run, params_dict(params)
 
 
-def _attempt(task: str, demo_seed: int, *, starts: StartParams, world: Any = None,
+def _attempt(task: str, demo_seed: int, *, starts: StartParams, gripper: GripperParams,
+             generator: int = GENERATOR_VERSION, world: Any = None,
              robust: Robust = (0, 0, ROBUST_SIGMA, 0)) -> tuple[ScriptRun, Any, tuple[int, int] | None]:
     """(run, parameters, (copies tied, copies run) of the robustness check or None) of one attempt."""
     from core.sim.world import RopeWorld
 
     script = get_script(task)
     own = world is None
-    w = RopeWorld(script.rope) if own else world
+    w = RopeWorld(script.rope, gripper=gripper) if own else world
     try:
         rng = np.random.default_rng(demo_seed)
         start = start_state(script.rope, rng, w, params=starts)
-        params = script.sample_params(rng)
+        params = script.for_generator(script.sample_params(rng), generator)
         run = run_script(script, params, start, w)
         copies, need, sigma, first = robust
         if not (run.success and copies):
@@ -170,9 +193,9 @@ Robust = tuple[int, int, float, int]  # copies, ties needed, sigma, first copy t
 DemoResult = tuple[int, bool, str | None, list[StepRecord], dict[str, Any], tuple[int, int] | None]
 
 
-def _demo_job(job: tuple[str, int, StartParams, Robust]) -> DemoResult:
-    task, demo_seed, starts, robust = job
-    run, params, ties = _attempt(task, demo_seed, starts=starts, robust=robust)
+def _demo_job(job: tuple[str, int, StartParams, GripperParams, Robust]) -> DemoResult:
+    task, demo_seed, starts, gripper, robust = job
+    run, params, ties = _attempt(task, demo_seed, starts=starts, gripper=gripper, robust=robust)
     return demo_seed, run.success, run.error, _light(run.records) if run.success else [], params_dict(params), ties
 
 
@@ -187,15 +210,15 @@ def _pick(rec_seed: int, n_candidates: int) -> tuple[np.random.Generator, int]:
     return rng, int(rng.integers(n_candidates))
 
 
-def _recovery_job(job: tuple[str, int, int, Segment]) -> tuple[int, str, list[StepRecord] | None, str]:
+def _recovery_job(job: tuple[str, int, int, Segment, GripperParams]) -> tuple[int, str, list[StepRecord] | None, str]:
     """(seed, source segment, continuation records or None, note)."""
     from core.sim.world import RopeWorld
 
-    task, rec_seed, n_candidates, seg = job
+    task, rec_seed, n_candidates, seg, gripper = job
     script = get_script(task)
     rng, _ = _pick(rec_seed, n_candidates)
-    mdp = MDPParams(rope=script.rope)
-    with RopeWorld(script.rope) as world, Transition(mdp) as transition:
+    mdp = MDPParams(rope=script.rope, gripper=gripper)
+    with RopeWorld(script.rope, gripper=gripper) as world, Transition(mdp) as transition:
         start = RopeState.from_array(seg.rope_state_l13, link_length=script.rope.link_length)
         try:
             state = perturb(start, rng, world, keep_crossings=True)
@@ -267,12 +290,12 @@ def build_library(task: str, seed: int, *, spec: LibrarySpec | None = None, work
     bar = tqdm(total=spec.n_demos + spec.n_recoveries, desc=f"{task} library", unit="demo", disable=not progress)
     n_ok = 0
     attempt = 0
-    jobs: list[tuple[str, int, StartParams, Robust]] = []
+    jobs: list[tuple[str, int, StartParams, GripperParams, Robust]] = []
     if earlier is not None:  # its rejections stand; its kept recipes run the further copies only
         report.demo_failures.update(earlier.demo_failures)
         report.demo_attempts += earlier.attempts - len(earlier.kept)
         further = (*robust[:3], earlier.copies)
-        jobs = [(task, s, spec.starts, further)
+        jobs = [(task, s, spec.starts, spec.gripper, further)
                 for s in (attempt_seed(seed, a) for a in range(earlier.attempts)) if s in earlier.kept]
         attempt = earlier.attempts
     while n_ok < spec.n_demos:
@@ -280,7 +303,7 @@ def build_library(task: str, seed: int, *, spec: LibrarySpec | None = None, work
             if attempt >= spec.max_attempts:
                 raise RuntimeError(f"only {n_ok} successful demonstrations in {attempt} attempts")
             chunk = max(2 * workers, int(1.3 * (spec.n_demos - n_ok)) + 1)
-            jobs = [(task, attempt_seed(seed, a), spec.starts, robust)
+            jobs = [(task, attempt_seed(seed, a), spec.starts, spec.gripper, robust)
                     for a in range(attempt, min(attempt + chunk, spec.max_attempts))]
             attempt += len(jobs)
         report.demo_attempts += len(jobs)
@@ -313,7 +336,7 @@ def build_library(task: str, seed: int, *, spec: LibrarySpec | None = None, work
         chunk = max(2 * workers, 3 * (spec.n_recoveries - n_rec))
         stop = min(rec_attempt + chunk, spec.max_recovery_attempts)
         seeds = [recovery_seed(seed, r) for r in range(rec_attempt, stop)]
-        rec_jobs = [(task, s, len(candidates), candidates[_pick(s, len(candidates))[1]]) for s in seeds]
+        rec_jobs = [(task, s, len(candidates), candidates[_pick(s, len(candidates))[1]], spec.gripper) for s in seeds]
         for rec_seed, source, records, note in _in_order(executor, _recovery_job, rec_jobs):
             rec_attempt += 1
             report.recovery_attempts += 1

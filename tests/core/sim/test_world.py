@@ -197,9 +197,9 @@ def test_grasp_region_is_the_box_between_the_fingers() -> None:
 
 
 def test_thick_figure_eight_rope_is_stable_when_carried() -> None:
-    from core.sim.params import FIGURE_EIGHT_GRIPPER
+    from core.sim.params import GripperParams
 
-    with RopeWorld(FIGURE_EIGHT_ROPE, gripper=FIGURE_EIGHT_GRIPPER) as w:
+    with RopeWorld(FIGURE_EIGHT_ROPE, gripper=GripperParams(max_force=1.5)) as w:
         w.settle()
         nodes = w.nodes()
         assert np.allclose(nodes[:, 2], FIGURE_EIGHT_ROPE.radius, atol=5e-4)
@@ -241,3 +241,15 @@ def test_a_grasp_can_be_limited_to_chosen_capsules_with_its_own_strength() -> No
         weak = w.execute(traj, grasp_only=([0, 1, 2, 3], None), gripper=GripperParams(max_force=0.01))
         assert weak.slips and weak.held_at_end == ()  # 10 mN cannot lift the end: it slips out
         assert w.gripper.max_force == 0.6  # the world's own gripper is unchanged
+
+
+def test_a_per_link_grip_gives_every_held_capsule_half_the_force() -> None:
+    """The shared grip splits ``max_force`` over the capsules held; the per-link grip gives each the share of
+    a clean two-link grasp, however many the fingers close on."""
+    from core.sim.params import FIGURE_EIGHT_GRIPPER, GripperParams
+
+    shared = GripperParams(max_force=0.6)
+    assert [shared.capsule_force(n) for n in (0, 1, 2, 4)] == [0.6, 0.6, 0.3, 0.15]
+    assert [FIGURE_EIGHT_GRIPPER.capsule_force(n) for n in (1, 2, 4)] == [0.3, 0.3, 0.3]
+    with pytest.raises(ValueError, match="force_model"):
+        GripperParams(force_model="sum")  # type: ignore[arg-type]

@@ -103,6 +103,34 @@ def test_wrap_drags_the_end_from_the_tail_side() -> None:
     assert y > x + 0.03
 
 
+def _first_closed_frame(traj, g: str) -> int:
+    return int(np.flatnonzero(traj.gripper(g).closed_t)[0])
+
+
+@pytest.mark.parametrize("step", ["wrap", "thread"])
+def test_drag_steps_close_both_grippers_together(step: str) -> None:
+    """A tent raised before the end is held drags the short tail away from where the end was planned to be
+    grasped (misgrasps from perturbed copies, docs/design.md): both close in one frame. Generators before
+    5 closed the left gripper first, and ``for_generator`` still plans that."""
+    plan, nodes = {"wrap": (wrap, _looped()), "thread": (thread, _cut_after_wrap())}[step]
+    together = plan(nodes, NOMINAL)
+    assert _first_closed_frame(together, "l") == _first_closed_frame(together, "r")
+    old = plan(nodes, FigureEightScript().for_generator(NOMINAL, 4))
+    assert _first_closed_frame(old, "l") < _first_closed_frame(old, "r")
+
+
+def test_drag_steps_grasp_a_curled_end_where_it_lies_on_the_table() -> None:
+    """The end's last links lie on a curl of the rope itself: the end is grasped ``curled_end_reach`` links
+    further in than ``end_inset`` (before generator 5: at ``end_inset``); an end on the table at ``end_inset``."""
+    old = FigureEightScript().for_generator(NOMINAL, 3)
+    for nodes, params, inset in ((_cut_after_wrap_with_curl(), NOMINAL, NOMINAL.end_inset + NOMINAL.curled_end_reach),
+                                 (_cut_after_wrap_with_curl(), old, NOMINAL.end_inset),
+                                 (_cut_after_wrap(), NOMINAL, NOMINAL.end_inset)):
+        traj = thread(nodes, params)
+        grasped_at = traj.r.positions_t3[_first_closed_frame(traj, "r"), :2]
+        assert np.linalg.norm(grasped_at - nodes[len(nodes) - 1 - inset, :2]) < 1e-6
+
+
 def test_sample_params_seeded_and_varied() -> None:
     script = FigureEightScript()
     a = script.sample_params(np.random.default_rng(3))

@@ -28,3 +28,22 @@ def test_a_library_is_the_same_on_every_executor() -> None:
         np.testing.assert_array_equal(a.cloud_n3, b.cloud_n3)
     assert serial.generator["params"] == pooled.generator["params"]
     assert pooled_report.demo_attempts >= serial_report.demo_attempts  # a larger chunk, results used in order
+
+
+def test_a_library_says_which_grip_made_it() -> None:
+    """Recorded in the spec since generator 5; generator 4's figure-eight candidates were of the per-link grip
+    without saying so; older libraries of the shared grip."""
+    from pathlib import Path
+
+    from core.datasets import data_path
+    from core.demos.library import DemoLibrary, read_library
+    from core.sim.params import DEFAULT_GRIPPER, FIGURE_EIGHT_GRIPPER
+    from core.teacher.library import library_gripper
+
+    results = Path(__file__).resolve().parents[3] / "docs/results/figure_eight"
+    assert library_gripper(read_library(data_path("figure_eight_library.h5"))) == DEFAULT_GRIPPER
+    assert library_gripper(read_library(results / "per_link_grip/figure_eight_library.h5")) == FIGURE_EIGHT_GRIPPER
+    spec = dataclasses.replace(LIBRARY_SPECS["figure_eight"], gripper=FIGURE_EIGHT_GRIPPER)
+    recorded = {"version": 5, "spec": dataclasses.asdict(spec)}
+    built = DemoLibrary(task="figure_eight", segments=[], seed=0, generator=recorded)
+    assert library_gripper(built) == FIGURE_EIGHT_GRIPPER

@@ -12,9 +12,10 @@ import pytest
 from core.benchmark.tasks import straight_state
 from core.datasets import data_path
 from core.demos.library import DemoLibrary, read_library, write_library
+from core.sim.params import FIGURE_EIGHT_GRIPPER
 from core.sim.world import RopeWorld
 from core.teacher import get_script
-from core.teacher.library import LIBRARY_SPECS, BuildReport, build_library, earlier_build
+from core.teacher.library import GENERATOR_VERSION, LIBRARY_SPECS, BuildReport, build_library, earlier_build
 from core.teacher.robustness import ROBUST_SIGMA, copies_tied, perturbed_copy
 
 SCRIPT = get_script("overhand")
@@ -108,8 +109,12 @@ def test_extending_or_resuming_a_build_gives_the_fresh_build(tmp_path: Path):
 
 
 def test_only_an_all_copies_build_of_the_same_seed_can_be_extended():
-    staged = read_library(STAGED_GENERATOR4)
+    old = read_library(STAGED_GENERATOR4)  # a 10-copy build of generator 3
     twenty = dataclasses.replace(LIBRARY_SPECS["figure_eight"], robust_copies=20, robust_ties=20)
+    with pytest.raises(ValueError, match=f"of generator 3, this is {GENERATOR_VERSION}"):
+        earlier_build(old, 0, twenty)
+    # the same build as if this generator had made it, for the other rules
+    staged = dataclasses.replace(old, generator={**old.generator, "version": GENERATOR_VERSION})
     earlier = earlier_build(staged, 0, twenty)
     assert (earlier.copies, len(earlier.kept)) == (10, 22)
     assert earlier.attempts <= staged.generator["demo_attempts"]
@@ -120,7 +125,10 @@ def test_only_an_all_copies_build_of_the_same_seed_can_be_extended():
         earlier_build(staged, 0, dataclasses.replace(twenty, robust_ties=19))
     with pytest.raises(ValueError, match="drew its starts or copies differently"):
         earlier_build(staged, 0, dataclasses.replace(twenty, robust_sigma=1e-3))
+    with pytest.raises(ValueError, match="built with gripper"):
+        earlier_build(staged, 0, dataclasses.replace(twenty, gripper=FIGURE_EIGHT_GRIPPER))
     shipped = read_library(data_path("figure_eight_library.h5"))  # a plain build: no copies
+    shipped = dataclasses.replace(shipped, generator={**shipped.generator, "version": GENERATOR_VERSION})
     with pytest.raises(ValueError, match="ran no robustness copies"):
         earlier_build(shipped, 0, twenty)
     plain = earlier_build(shipped, 0, dataclasses.replace(twenty, robust_copies=0, robust_ties=0))  # resuming it
