@@ -10,6 +10,14 @@
 # skipped when rerun, and the labelling steps resume mid-way (--resume), so a run cut off by the end of a
 # session continues where it stopped. Environment: WORKERS (2), N_ORACLE (130), N_SEARCH (160: Table II
 # draws subsets of 80).
+#
+# Staged: with KNOTLAB_DATA_DIR=DIR (core/datasets.py) every file goes to DIR instead of core/data and
+# docs/results/<task>, the stamps and label checkpoints too, and every command reads DIR's files first, so
+# it runs on the new library and its grip while the shipped data stay as they are. Commit DIR to keep a
+# rebuild that takes several sessions; ship it by moving its files into place when it is complete:
+#
+#   KNOTLAB_DATA_DIR=docs/results/figure_eight/generator5/staged ./scripts/rebuild_from_library.sh figure_eight \
+#       docs/results/figure_eight/generator5/figure_eight_library.h5
 set -euo pipefail
 cd "$(dirname "$0")/.."
 [ $# = 2 ] || { echo "usage: $0 TASK LIBRARY.h5" >&2; exit 2; }
@@ -21,8 +29,15 @@ WORKERS=${WORKERS:-2}
 N_ORACLE=${N_ORACLE:-130}
 N_SEARCH=${N_SEARCH:-160}
 sha=$(sha256sum "$library" | cut -c1-12)
-stamps="runs/rebuild/$task-$sha"
-results="docs/results/$task"
+if [ -n "${KNOTLAB_DATA_DIR:-}" ]; then
+    data=$KNOTLAB_DATA_DIR
+    stamps="$data/rebuild-$task-$sha"
+    results="$data/results"
+else
+    data=core/data
+    stamps="runs/rebuild/$task-$sha"
+    results="docs/results/$task"
+fi
 mkdir -p "$stamps" "$results"
 
 step() {  # step NAME COMMAND...: run COMMAND unless NAME is stamped, then stamp it
@@ -39,13 +54,13 @@ step() {  # step NAME COMMAND...: run COMMAND unless NAME is stamped, then stamp
     echo "== $name: $((SECONDS - start)) s"
 }
 
-step library cp "$library" "core/data/${task}_library.h5"
-step states "$KNOTLAB" tasks build --task "$task" --shipped --out "core/data/${task}_states.h5"
+step library cp "$library" "$data/${task}_library.h5"
+step states "$KNOTLAB" tasks build --task "$task" --shipped --out "$data/${task}_states.h5"
 step replay_rates "$KNOTLAB" library replay-rates --task "$task" --copies 10 --seed 0 --workers "$WORKERS" \
-    --out "core/data/${task}_replay_rates.json"
+    --out "$data/${task}_replay_rates.json"
 if [ -f "core/data/${task}_cross_start_rates.json" ]; then
     step cross_start_rates "$KNOTLAB" library replay-rates --task "$task" --starts others --copies 10 --seed 0 \
-        --workers "$WORKERS" --out "core/data/${task}_cross_start_rates.json"
+        --workers "$WORKERS" --out "$data/${task}_cross_start_rates.json"
 fi
 step oracle_labels "$KNOTLAB" label --auto --task "$task" --labeler oracle --n "$N_ORACLE" --workers "$WORKERS" \
     --resume --out "$stamps/labels_oracle.h5"

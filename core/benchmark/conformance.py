@@ -33,7 +33,7 @@ def check_task(name: str, *, n_states: int = 1, seed: int = 12345) -> None:
 
     spec = TASKS[name]
     rope = spec.rope
-    mdp = MDPParams(rope=rope, goal=spec.goal, pull=spec.pull)
+    mdp = MDPParams(rope=rope, gripper=spec.gripper, goal=spec.goal, pull=spec.pull)
     library = read_library(data_path(spec.library_file))
     assert library.task == name and len(library) > 0, f"{name}: the library holds {library.task!r} segments"
     for seg in library:
@@ -44,7 +44,7 @@ def check_task(name: str, *, n_states: int = 1, seed: int = 12345) -> None:
         for g in ("l", "r"):
             assert len(seg.trajectory.gripper(g).hmat_t44) == len(seg.trajectory) > 0, f"{seg.name}: gripper {g}"
 
-    with RopeWorld(rope) as world:
+    with RopeWorld(rope, gripper=spec.gripper) as world:
         a = build_state_set(name, seed, n_states, library=library, world=world)
         b = build_state_set(name, seed, n_states, library=library, world=world)
         for s, (x, y) in enumerate(zip(a.states, b.states, strict=True)):

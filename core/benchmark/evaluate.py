@@ -64,7 +64,7 @@ class EpisodeConfig:
 
         spec = get_task(task)
         return cls(task=task, goal=spec.goal, max_actions=spec.max_actions,
-                   mdp=MDPParams(rope=spec.rope, goal=spec.goal, pull=spec.pull))
+                   mdp=MDPParams(rope=spec.rope, gripper=spec.gripper, goal=spec.goal, pull=spec.pull))
 
 
 @dataclass(frozen=True)

@@ -21,6 +21,7 @@ start states were perturbed and ``draw_seed`` (S,) the seed of each state's own 
 from __future__ import annotations
 
 import datetime
+import functools
 import json
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
@@ -33,7 +34,7 @@ import numpy as np
 from core.demos.library import HDF5_LIBVER
 from core.knots import KnotType, crossing_count
 from core.provenance import git_revision
-from core.sim.params import FIGURE_EIGHT_ROPE, OVERHAND_ROPE, TABLE, RopeParams, TableParams
+from core.sim.params import FIGURE_EIGHT_ROPE, OVERHAND_ROPE, TABLE, GripperParams, RopeParams, TableParams
 from core.sim.pull import DEFAULT_PULL, PullParams
 from core.sim.state import RopeState, state_from_nodes
 
@@ -62,6 +63,15 @@ class TaskSpec:
     states_file: str
     pull: PullParams = DEFAULT_PULL
 
+    @property
+    def gripper(self) -> GripperParams:
+        """The robot's grip: the one the task's library was recorded with (its demonstrations replay only
+        on that), so a library built with another grip (``knotlab library build --gripper``) brings it."""
+        from core.datasets import data_path
+
+        path = data_path(self.library_file)
+        return _library_gripper(str(path), path.stat().st_mtime_ns)
+
 
 # The figure-eight pull goes faster: its 80-link rope costs 1.6 s CPU per pull at 0.1 m/s (2.1 s at
 # most), 1.1 s at 0.15 m/s with the same verdicts and overlaps (benchmarks/pull_test_cost.py).
@@ -70,6 +80,13 @@ TASKS: dict[str, TaskSpec] = {
     "figure_eight": TaskSpec("figure_eight", "figure_eight", 6, FIGURE_EIGHT_ROPE, "figure_eight_library.h5",
                              "figure_eight_states.h5", PullParams(speed=0.15)),
 }
+
+
+@functools.lru_cache(maxsize=8)
+def _library_gripper(path: str, mtime_ns: int) -> GripperParams:
+    from core.demos.library import read_library_gripper
+
+    return read_library_gripper(path)
 
 
 def get_task(name: str) -> TaskSpec:
@@ -231,7 +248,7 @@ def build_state_set(task: str, seed: int, n: int, *, library: DemoLibrary | None
     if not starts:
         raise ValueError("the library has no step-0 demonstration segments to perturb")
     own = world is None
-    w = RopeWorld(spec.rope) if world is None else world
+    w = RopeWorld(spec.rope, gripper=spec.gripper) if world is None else world
     states: list[RopeState] = []
     sources: list[str] = []
     seeds = draw_seeds(seed, n)

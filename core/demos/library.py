@@ -28,6 +28,7 @@ import h5py
 import numpy as np
 
 from core.demos.trajectory import GRIPPERS, BimanualTrajectory, GripperTrajectory
+from core.sim.params import DEFAULT_GRIPPER, FIGURE_EIGHT_GRIPPER, GripperParams
 
 FORMAT_VERSION = 1
 SegmentKind = Literal["demo", "recovery"]
@@ -110,6 +111,11 @@ class DemoLibrary:
     def clouds(self) -> list[np.ndarray]:
         return [s.cloud_n3 for s in self.segments]
 
+    @property
+    def gripper(self) -> GripperParams:
+        """The grip the demonstrations were recorded with (``generator_gripper``)."""
+        return generator_gripper(self.task, self.generator)
+
     def counts_by_step(self) -> dict[tuple[str, int], int]:
         """Number of segments per (kind, step)."""
         counts: dict[tuple[str, int], int] = {}
@@ -121,6 +127,23 @@ class DemoLibrary:
 # HDF5 1.10 object headers and chunk indexes: half the file size of the 1.8 defaults for hundreds of
 # small groups (5.8 -> 2.8 MB for the overhand library); any HDF5 >= 1.10 reads them.
 HDF5_LIBVER = ("v110", "latest")
+
+
+def generator_gripper(task: str, generator: dict[str, Any]) -> GripperParams:
+    """The grip a library's ``generator`` attribute says it was made with: its spec's (generator 5 on), else
+    that of its generator (4: the figure-eight's per-link grip, unrecorded; before: the shared grip)."""
+    recorded = generator.get("spec", {}).get("gripper")
+    if recorded is not None:
+        return GripperParams(**recorded)
+    if generator.get("version") == 4 and task == "figure_eight":
+        return FIGURE_EIGHT_GRIPPER
+    return DEFAULT_GRIPPER
+
+
+def read_library_gripper(path: str | Path) -> GripperParams:
+    """``read_library(path).gripper`` without reading the segments."""
+    with h5py.File(path, "r") as f:
+        return generator_gripper(str(f.attrs["task"]), json.loads(f.attrs["generator"]))
 
 
 def write_library(library: DemoLibrary, path: str | Path) -> None:

@@ -37,7 +37,7 @@ from core.benchmark.mdp import MDPParams, Transition
 from core.benchmark.tasks import git_revision, perturb
 from core.demos.library import DemoLibrary, Segment, segment_name
 from core.parallel.executor import Executor, make_executor
-from core.sim.params import DEFAULT_GRIPPER, FIGURE_EIGHT_GRIPPER, GripperParams
+from core.sim.params import DEFAULT_GRIPPER, GripperParams
 from core.sim.state import RopeState
 from core.teacher import get_script
 from core.teacher.base import ScriptRun, StepRecord, params_dict, run_script
@@ -116,8 +116,8 @@ def earlier_build(library: DemoLibrary, seed: int, spec: LibrarySpec) -> Earlier
                          f"(asked: {spec.robust_ties} of {spec.robust_copies})")
     if old.get("starts") != asdict(spec.starts) or (copies and old.get("robust_sigma") != spec.robust_sigma):
         raise ValueError("the earlier library drew its starts or copies differently")
-    if library_gripper(library) != spec.gripper:
-        raise ValueError(f"the earlier library was built with gripper {library_gripper(library)}, "
+    if library.gripper != spec.gripper:
+        raise ValueError(f"the earlier library was built with gripper {library.gripper}, "
                          f"this build asks for {spec.gripper}")
     kept = {s.seed for s in library if s.kind == "demo"}
     decided = [a for a in range(int(gen["demo_attempts"])) if attempt_seed(seed, a) in kept]
@@ -127,18 +127,6 @@ def earlier_build(library: DemoLibrary, seed: int, spec: LibrarySpec) -> Earlier
     attempts = int(gen["checkpoint_attempts"]) if "checkpoint_attempts" in gen else max(decided) + 1
     return EarlierBuild(attempts=attempts, kept=frozenset(kept), copies=copies,
                         demo_failures=dict(gen.get("demo_failures", {})))
-
-
-def library_gripper(library: DemoLibrary) -> GripperParams:
-    """The grip ``library``'s demonstrations were made with: its spec's, or for libraries that did not
-    record one, the grip of their generator (version 4: the figure-eight's per-link grip)."""
-    gen = library.generator
-    recorded = gen.get("spec", {}).get("gripper")
-    if recorded is not None:
-        return GripperParams(**recorded)
-    if gen.get("version") == 4 and library.task == "figure_eight":
-        return FIGURE_EIGHT_GRIPPER
-    return DEFAULT_GRIPPER
 
 
 def attempt_seed(seed: int, attempt: int) -> int:

@@ -24,7 +24,7 @@ from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
-from core.datasets import DATA_DIR
+from core.datasets import data_path
 from core.demos.library import DemoLibrary, read_library
 from core.provenance import sha256_file
 from core.registration.registrar import CHEAP, COMPONENT_NAMES, BatchRegistrar
@@ -72,7 +72,7 @@ class LoadedLibrary:
 
 
 def default_library_paths() -> tuple[tuple[str, str], ...]:
-    return tuple((task, str(DATA_DIR / f"{task}_library.h5")) for task in known_tasks())
+    return tuple((task, str(data_path(f"{task}_library.h5"))) for task in known_tasks())
 
 
 def component_dict(components_4: np.ndarray) -> dict[str, float]:

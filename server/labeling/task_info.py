@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 from core.benchmark.mdp import MDPParams
 from core.benchmark.tasks import TASKS
-from core.sim.params import RopeParams
+from core.sim.params import GripperParams, RopeParams
 from core.sim.pull import PullParams
 
 
@@ -18,11 +18,12 @@ class TaskInfo:
     max_actions: int
     rope: RopeParams
     pull: PullParams
+    gripper: GripperParams
 
     @property
     def mdp(self) -> MDPParams:
         """As benchmark episodes execute actions: a candidate ties the knot only if it survives the pull."""
-        return MDPParams(rope=self.rope, goal=self.goal, pull=self.pull)  # type: ignore[arg-type]
+        return MDPParams(rope=self.rope, gripper=self.gripper, goal=self.goal, pull=self.pull)  # type: ignore[arg-type]
 
 
 def known_tasks() -> tuple[str, ...]:
@@ -30,11 +31,11 @@ def known_tasks() -> tuple[str, ...]:
 
 
 def task_info(task: str) -> TaskInfo:
-    """The task's goal, action limit, rope and pull test; KeyError naming the known tasks if unknown."""
+    """The task's goal, action limit, rope, pull test and grip; KeyError naming the known tasks if unknown."""
     if task not in TASKS:
         raise KeyError(f"unknown task {task!r}; known: {sorted(TASKS)}")
     spec = TASKS[task]
-    return TaskInfo(task, str(spec.goal), int(spec.max_actions), spec.rope, spec.pull)
+    return TaskInfo(task, str(spec.goal), int(spec.max_actions), spec.rope, spec.pull, spec.gripper)
 
 
 def perturbation_available() -> bool:

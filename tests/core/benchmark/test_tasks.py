@@ -39,6 +39,29 @@ def test_task_specs():
     assert TASKS["figure_eight"].rope.radius > TASKS["overhand"].rope.radius
 
 
+def test_a_task_grips_as_its_library_was_recorded_and_data_can_be_staged(tmp_path, monkeypatch):
+    """Both shipped libraries are of the shared grip. A library staged in ``KNOTLAB_DATA_DIR`` takes the
+    shipped one's place and brings its grip to every execution of the task; other files stay shipped."""
+    import shutil
+    from pathlib import Path
+
+    from core.benchmark.evaluate import EpisodeConfig
+    from core.datasets import DATA_DIR, data_path
+    from core.sim.params import DEFAULT_GRIPPER, FIGURE_EIGHT_GRIPPER
+
+    assert TASKS["overhand"].gripper == TASKS["figure_eight"].gripper == DEFAULT_GRIPPER
+    candidate = Path(__file__).resolve().parents[3] / "docs/results/figure_eight/per_link_grip/figure_eight_library.h5"
+    shutil.copy(candidate, tmp_path / "figure_eight_library.h5")
+    monkeypatch.setenv("KNOTLAB_DATA_DIR", str(tmp_path))
+    assert data_path("figure_eight_library.h5") == tmp_path / "figure_eight_library.h5"
+    assert data_path("figure_eight_states.h5") == DATA_DIR / "figure_eight_states.h5"
+    assert TASKS["figure_eight"].gripper == FIGURE_EIGHT_GRIPPER
+    assert EpisodeConfig.for_task("figure_eight").mdp.gripper == FIGURE_EIGHT_GRIPPER
+    assert TASKS["overhand"].gripper == DEFAULT_GRIPPER
+    with pytest.raises(FileNotFoundError, match="no shipped data file"):
+        data_path("absent.h5")
+
+
 def test_tents_five_points_fall_to_zero_halfway():
     nodes = straight_state(ROPE).nodes()
     idx, w = tent_weights(nodes, 5)

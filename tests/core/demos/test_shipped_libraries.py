@@ -14,7 +14,7 @@ from core.sim.state import RopeState
 from core.sim.world import RopeWorld
 from core.teacher import get_script
 from core.teacher.base import execute
-from core.teacher.library import LIBRARY_SPECS, library_gripper, run_demo_attempt
+from core.teacher.library import LIBRARY_SPECS, run_demo_attempt
 
 SHIPPED = ["overhand", "figure_eight"]
 # The figure-eight variants of the replay checks below cost ~4 min together: slow (CI runs them), overhand
@@ -209,7 +209,7 @@ def test_regenerating_first_demonstration_reproduces_it(task):
     lib = _library(task)
     segs = _demos(lib)[("demo", 0)]
     spec = LIBRARY_SPECS[task]
-    run, _ = run_demo_attempt(task, segs[0].seed, starts=spec.starts, gripper=library_gripper(lib),
+    run, _ = run_demo_attempt(task, segs[0].seed, starts=spec.starts, gripper=lib.gripper,
                               generator=lib.generator["version"])
     assert run.success, run.error
     assert len(run.records) == len(segs)

@@ -36,14 +36,14 @@ def test_a_library_says_which_grip_made_it() -> None:
     from pathlib import Path
 
     from core.datasets import data_path
-    from core.demos.library import DemoLibrary, read_library
+    from core.demos.library import DemoLibrary, read_library, read_library_gripper
     from core.sim.params import DEFAULT_GRIPPER, FIGURE_EIGHT_GRIPPER
-    from core.teacher.library import library_gripper
 
     results = Path(__file__).resolve().parents[3] / "docs/results/figure_eight"
-    assert library_gripper(read_library(data_path("figure_eight_library.h5"))) == DEFAULT_GRIPPER
-    assert library_gripper(read_library(results / "per_link_grip/figure_eight_library.h5")) == FIGURE_EIGHT_GRIPPER
+    assert read_library(data_path("figure_eight_library.h5")).gripper == DEFAULT_GRIPPER
+    assert read_library(results / "per_link_grip/figure_eight_library.h5").gripper == FIGURE_EIGHT_GRIPPER
     spec = dataclasses.replace(LIBRARY_SPECS["figure_eight"], gripper=FIGURE_EIGHT_GRIPPER)
     recorded = {"version": 5, "spec": dataclasses.asdict(spec)}
     built = DemoLibrary(task="figure_eight", segments=[], seed=0, generator=recorded)
-    assert library_gripper(built) == FIGURE_EIGHT_GRIPPER
+    assert built.gripper == FIGURE_EIGHT_GRIPPER
+    assert read_library_gripper(results / "per_link_grip/figure_eight_library.h5") == FIGURE_EIGHT_GRIPPER
