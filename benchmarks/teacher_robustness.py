@@ -6,7 +6,7 @@
 Starts: the straight rope with the nominal parameters, then the first ``--demos`` shipped
 demonstrations' starts (``demo{d}-seg00``) with the parameters recorded for them in the library (the
 task's shipped one unless ``--library``); every run with the library's grip and its generator's
-teacher (``core.teacher.library.library_gripper``, ``KnotScript.for_generator``).
+teacher (``DemoLibrary.gripper``, ``KnotScript.for_generator``).
 Copy c of start s adds Gaussian noise of ``--sigma-mm`` to every node (``np.random.default_rng([seed,
 s, c])``, rebuilt through ``state_from_nodes``: ``core.teacher.robustness``) and runs the whole script
 from it (a library built with ``--robust-copies`` drew its own copies with other keys). Issue 17 asks
@@ -49,7 +49,6 @@ def run_copy(job: Job) -> Any:
     from core.sim.state import RopeState
     from core.sim.world import RopeWorld
     from core.teacher import get_script
-    from core.teacher.library import library_gripper
     from core.teacher.robustness import run_from_copy
 
     task, library_path, s, name, c, sigma, seed = job
@@ -64,7 +63,7 @@ def run_copy(job: Job) -> Any:
         params = _as_params(script, library.generator["params"][name])
     # the recipe and the grip as the library's generator ran them
     params = script.for_generator(params, int(library.generator["version"]))
-    with RopeWorld(rope, gripper=library_gripper(library)) as world:
+    with RopeWorld(rope, gripper=library.gripper) as world:
         return run_from_copy(script, params, start, world, key=(seed, s), copy=c, sigma=sigma)
 
 
