@@ -49,7 +49,7 @@ def main() -> None:
     s = 0 if args.start == "straight" else int(args.start[4:]) + 1  # teacher_robustness's start index
     from core.parallel.executor import make_executor
 
-    jobs: list[Job] = [(args.task, args.library, s, args.start, c, args.sigma_mm / 1000.0, args.seed)
+    jobs: list[Job] = [(args.task, args.library, s, args.start, c, args.sigma_mm / 1000.0, args.seed, 0.0)
                        for c in range(args.copies)]
     with make_executor(kind="local", workers=args.workers) as executor:
         results = sorted(r for _, r in executor.map(_one, jobs))

@@ -26,7 +26,8 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-Job = tuple[str, str, int, str, int, float, int]  # task, library, start index, start name, copy, sigma (m), seed
+# task, library, start index, start name, copy, sigma (m), seed, grip force (N; 0: the library's)
+Job = tuple[str, str, int, str, int, float, int, float]
 
 
 def _as_params(script: Any, recorded: dict[str, Any] | None) -> Any:
@@ -51,7 +52,7 @@ def run_copy(job: Job) -> Any:
     from core.teacher import get_script
     from core.teacher.robustness import run_from_copy
 
-    task, library_path, s, name, c, sigma, seed = job
+    task, library_path, s, name, c, sigma, seed, grip_force = job
     script = get_script(task)
     rope = script.rope
     library = read_library(library_path or data_path(TASKS[task].library_file))
@@ -63,7 +64,8 @@ def run_copy(job: Job) -> Any:
         params = _as_params(script, library.generator["params"][name])
     # the recipe and the grip as the library's generator ran them
     params = script.for_generator(params, int(library.generator["version"]))
-    with RopeWorld(rope, gripper=library.gripper) as world:
+    gripper = library.gripper if not grip_force else dataclasses.replace(library.gripper, max_force=grip_force)
+    with RopeWorld(rope, gripper=gripper) as world:
         return run_from_copy(script, params, start, world, key=(seed, s), copy=c, sigma=sigma)
 
 
@@ -83,6 +85,8 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--library", default="", help="library HDF5 (default: the task's shipped one)")
     ap.add_argument("--no-straight", action="store_true", help="only the shipped demonstrations' starts")
+    ap.add_argument("--grip-force", type=float, default=0.0,
+                    help="what-if: the library's grip with this max_force (N) instead of its own")
     ap.add_argument("--only", default="", help="comma-separated start names (e.g. demo5,demo10): run just these, "
                                                "with the copies they get in the full run")
     args = ap.parse_args()
@@ -95,14 +99,17 @@ def main() -> None:
     only = [n for n in args.only.split(",") if n]
     if unknown := sorted(set(only) - set(names)):
         ap.error(f"--only: {', '.join(unknown)} not among the starts ({names[0]} .. {names[-1]})")
-    jobs: list[Job] = [(args.task, args.library, s, name, c, args.sigma_mm / 1000.0, args.seed)
+    if args.grip_force < 0:
+        ap.error(f"--grip-force must be positive (0: the library's), got {args.grip_force}")
+    jobs: list[Job] = [(args.task, args.library, s, name, c, args.sigma_mm / 1000.0, args.seed, args.grip_force)
                        for s, name in enumerate(names) if not only or name in only for c in range(args.copies)]
     t0 = time.perf_counter()
     with make_executor(kind="local", workers=args.workers) as executor:
         results = sorted((r for _, r in tqdm(executor.map(_one, jobs), total=len(jobs), desc="teacher runs")),
                          key=lambda r: r[0])
     wall = time.perf_counter() - t0
-    print(f"task {args.task}: {args.copies} copies per start, sigma {args.sigma_mm} mm, seed {args.seed}")
+    grip = f", grip force {args.grip_force} N (what-if)" if args.grip_force else ""
+    print(f"task {args.task}: {args.copies} copies per start, sigma {args.sigma_mm} mm, seed {args.seed}{grip}")
     for s, name in enumerate(names):
         mine = [r for r in results if r[0] == s]
         if not mine:
