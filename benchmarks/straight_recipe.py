@@ -34,7 +34,7 @@ def _recipe(task: str, k: int) -> Any:
     return script.default_params() if k == 0 else script.sample_params(np.random.default_rng([STRAIGHT_SEED, k]))
 
 
-def _candidate(job: tuple[str, int, int, str]) -> tuple[int, int, int]:
+def _candidate(job: tuple[str, int, int]) -> tuple[int, int, int]:
     """(k, copies tied, copies run) of candidate k."""
     from core.benchmark.tasks import TASKS, straight_state
     from core.sim.world import RopeWorld
@@ -42,7 +42,7 @@ def _candidate(job: tuple[str, int, int, str]) -> tuple[int, int, int]:
     from core.teacher.library import ROBUST_KEY
     from core.teacher.robustness import copies_tied
 
-    task, k, copies, _ = job
+    task, k, copies = job
     script = get_script(task)
     with RopeWorld(script.rope, gripper=TASKS[task].gripper) as world:
         tied, run = copies_tied(script, _recipe(task, k), straight_state(script.rope), world, copies=copies,
@@ -65,7 +65,7 @@ def main() -> None:
     from core.parallel.executor import make_executor
 
     t0 = time.perf_counter()
-    jobs = [(args.task, k, args.copies, "") for k in range(args.candidates)]
+    jobs = [(args.task, k, args.copies) for k in range(args.candidates)]
     with make_executor(kind="local", workers=args.workers) as executor:
         results = sorted(r for _, r in tqdm(executor.map(_candidate, jobs), total=len(jobs), desc="candidates"))
     print(f"task {args.task}: straight rope, {args.copies} copies per candidate, grip {TASKS[args.task].gripper}")
